@@ -1,0 +1,208 @@
+"""The ``hamlab`` command line (click). Degrees appear here, at the edge, and nowhere inside.
+
+Every user error (bad flag, bad preset field, bad data file) ends as one line on stderr,
+``hamlab: error: ...``, and a non-zero exit: 2 for usage errors, 1 for the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from hamlab.errors import ConfigError, HamlabError
+
+
+def _finite(_ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"{value!r} is not a finite number", param=param)
+    return value
+
+
+def _jsonable(obj: Any) -> Any:
+    """Replace non-finite floats by None so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(package_name="hamlab")
+def cli() -> None:
+    """hamlab: hydraulic artificial muscles in antagonistic pairs.
+
+    Models, fast closed-loop simulation and control of the OHAM elbow rig of the thesis.
+    """
+
+
+@cli.command()
+@click.option("--preset", default="thesis", show_default=True, metavar="NAME|FILE.toml",
+              help="Built-in preset name, or a TOML file overriding any of its fields.")
+@click.option("--plant", type=click.Choice(["thesis"]), default="thesis", show_default=True,
+              help="Plant model: the thesis elbow of eq. (3.12), input U in newtons.")
+@click.option("--controller", type=click.Choice(["backstepping", "pid", "open-loop"]),
+              default="backstepping", show_default=True, help="Controller.")
+@click.option("--reference", default="sine", show_default=True, metavar="sine|step|FILE.csv",
+              help="Reference: a sine, a step, or a CSV with columns time_s and angle_deg.")
+@click.option("--frequency", type=click.FloatRange(min=0.0, min_open=True), default=0.1,
+              show_default=True, metavar="HZ", callback=_finite, help="Sine frequency.")
+@click.option("--amplitude", type=float, default=20.0, show_default=True, metavar="DEG",
+              callback=_finite, help="Sine amplitude, or step size.")
+@click.option("--offset", type=float, default=0.0, show_default=True, metavar="DEG",
+              callback=_finite, help="Reference offset from the 45° mid angle.")
+@click.option("--step-time", type=click.FloatRange(min=0.0), default=1.0, show_default=True,
+              metavar="S", callback=_finite, help="Time of the step.")
+@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=30.0,
+              show_default=True, metavar="S", callback=_finite, help="Simulated time.")
+@click.option("--sample-period", type=click.FloatRange(min=0.0, min_open=True, max=1.0),
+              default=None, metavar="S", callback=_finite,
+              help="Controller sample period [default: the preset's, 1 ms].")
+@click.option("--transient", type=click.FloatRange(min=0.0), default=None, metavar="S",
+              callback=_finite,
+              help="Start of the metrics window [default: the preset's, 5 s].")
+@click.option("--gain", type=click.FloatRange(min=1.0, min_open=True), default=None,
+              metavar="N", callback=_finite, help="Backstepping gain N (> 1).")
+@click.option("--input-n", type=float, default=None, metavar="N", callback=_finite,
+              help="Open-loop input U [default: the input that holds the initial angle].")
+@click.option("--noise", type=click.FloatRange(min=0.0), default=None, metavar="DEG",
+              callback=_finite, help="Sensor noise standard deviation.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              metavar="DIR", help="Write track.csv, track.png and metrics.json here.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print exactly one JSON object (metrics and paths) on stdout.")
+def track(
+    preset: str, plant: str, controller: str, reference: str, frequency: float, amplitude: float,
+    offset: float, step_time: float, duration: float, sample_period: float | None,
+    transient: float | None, gain: float | None, input_n: float | None, noise: float | None,
+    seed: int, out: Path | None, as_json: bool,
+) -> None:  # fmt: skip
+    """Track a reference with a controller on the thesis elbow, and report the error.
+
+    The default is the thesis case: backstepping (N = 10, 1 ms) tracking a ±20° sine at
+    0.1 Hz about the mid angle.
+    """
+    import numpy as np
+
+    from hamlab.control import PID, Backstepping, OpenLoop
+    from hamlab.params import load_preset
+    from hamlab.plant import ThesisPlant
+    from hamlab.sim import CsvReference, Sine, Step, simulate
+
+    overrides: dict[str, Any] = {}
+    if sample_period is not None:
+        overrides["controller"] = {
+            "backstepping": {"sample_period_s": sample_period},
+            "pid": {"sample_period_s": sample_period},
+        }
+    if gain is not None:
+        overrides.setdefault("controller", {}).setdefault("backstepping", {})["gain"] = gain
+    if noise is not None:
+        overrides["sensor"] = {"noise_std_rad": math.radians(noise)}
+    rig = load_preset(preset, **overrides)
+
+    if reference == "sine":
+        ref: Any = Sine(frequency, math.radians(amplitude), math.radians(offset))
+    elif reference == "step":
+        ref = Step(math.radians(amplitude), step_time, math.radians(offset))
+    elif reference.lower().endswith(".csv") or Path(reference).is_file():
+        ref = CsvReference.from_csv(reference)
+    else:
+        raise click.BadParameter(
+            f"{reference!r}: expected 'sine', 'step' or an existing CSV file",
+            param_hint="'--reference'",
+        )
+    the_plant = ThesisPlant(rig)
+    lo, hi = rig.joint.angle_min_rad, rig.joint.angle_max_rad
+    ref_span = ref.sample(np.linspace(0.0, duration, 2001))[:, 0]
+    if ref_span.min() < lo - 1e-9 or ref_span.max() > hi + 1e-9:
+        click.echo(
+            f"hamlab: warning: the reference spans {math.degrees(ref_span.min()):.1f}° to "
+            f"{math.degrees(ref_span.max()):.1f}°, past the joint's stops at "
+            f"{math.degrees(lo):.0f}° and {math.degrees(hi):.0f}°",
+            err=True,
+        )
+    if controller == "backstepping":
+        ctrl: Any = Backstepping.from_params(rig)
+    elif controller == "pid":
+        ctrl = PID.from_params(rig)
+    else:
+        u0 = the_plant.equilibrium_input_n(float(ref_span[0])) if input_n is None else input_n
+        ctrl = OpenLoop(u0, rig.controller.pid.sample_period_s if sample_period is None else sample_period)
+
+    result = simulate(the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient)
+    summary = result.summary()
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        csv_path = result.to_csv(out / "track.csv")
+        png_path = out / "track.png"
+        result.plot(png_path)
+        summary["csv"] = str(csv_path)
+        summary["png"] = str(png_path)
+        summary["metrics_json"] = str(out / "metrics.json")
+        (out / "metrics.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n", "utf-8")
+    if as_json:
+        click.echo(json.dumps(_jsonable(summary)))
+        return
+    m = result.metrics
+    click.echo(f"{ctrl.name} on the {plant} plant ({rig.name}), {ref.describe()}")
+    click.echo(f"  metrics window     {m.window_start_s:g} s to {m.window_end_s:g} s")
+    click.echo(f"  max error          {m.max_error_deg:.4g}°")
+    click.echo(f"  RMS error          {m.rms_error_deg:.4g}°")
+    pct = "n/a" if m.max_error_pct_of_range is None else f"{m.max_error_pct_of_range:.4g} %"
+    click.echo(f"  max error / range  {pct} of {m.reference_range_deg:.4g}°")
+    click.echo(f"  max |U|            {m.max_abs_input_n:.4g} N")
+    if m.stop_contact_s > 0:
+        click.echo(f"  at the end stops   {m.stop_contact_s:.4g} s")
+    if out is not None:
+        click.echo(f"  wrote {summary['csv']}, {summary['png']}, {summary['metrics_json']}")
+
+
+@cli.command()
+@click.argument("name", required=False)
+def presets(name: str | None) -> None:
+    """List the built-in presets, or print one (a template for your own TOML)."""
+    from importlib import resources
+
+    from hamlab.params import available_presets
+
+    names = available_presets()
+    if name is None:
+        for n in names:
+            click.echo(n)
+        return
+    if name not in names:
+        raise ConfigError(f"preset {name!r} is not built in (available: {', '.join(names)})")
+    click.echo((resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the CLI, turning every user error into one line on stderr."""
+    try:
+        cli.main(args=argv, prog_name="hamlab", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.exceptions.Abort:
+        click.echo("hamlab: aborted", err=True)
+        return 130
+    except click.ClickException as exc:
+        click.echo(f"hamlab: error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except HamlabError as exc:
+        click.echo(f"hamlab: error: {exc}", err=True)
+        return 1
+    except BrokenPipeError:  # pragma: no cover - e.g. piping into `head`
+        return 0
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

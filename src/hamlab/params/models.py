@@ -1,0 +1,307 @@
+"""Frozen, validated parameter objects, SI units in every field name.
+
+The objects are pydantic models with ``frozen=True`` and ``extra="forbid"``: a typo in a
+preset is an error, never a silently ignored key, and a parameter cannot change after a
+plant or controller was built from it. Strict mode refuses strings where numbers are
+expected ("1.5" is not 1.5) and ``allow_inf_nan=False`` refuses TOML's ``nan``/``inf``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, Self
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hamlab.errors import ConfigError
+
+_CONFIG = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class _Params(BaseModel):
+    model_config = _CONFIG
+
+    def replace(self, **changes: object) -> Self:
+        """A validated copy with some fields changed (the object itself is frozen)."""
+        data = self.model_dump()
+        data.update(changes)
+        return type(self).model_validate(data)
+
+
+class StiffnessPolynomial(_Params):
+    """Passive muscle stiffness K(x) = a2 x² + a1 x + a0 of eq. (3.8).
+
+    ``x`` is the muscle displacement in metres and ``K`` is in N/m, so the passive spring
+    force ``K(x) x`` is in newtons.
+    """
+
+    a0_n_per_m: float
+    a1_n_per_m2: float = 0.0
+    a2_n_per_m3: float = 0.0
+
+    def __call__(self, x_m: float) -> float:
+        return self.a0_n_per_m + x_m * (self.a1_n_per_m2 + x_m * self.a2_n_per_m3)
+
+    def coefficients(self) -> tuple[float, float, float]:
+        """(a0, a1, a2), ascending powers."""
+        return (self.a0_n_per_m, self.a1_n_per_m2, self.a2_n_per_m3)
+
+
+class DampingPolynomial(_Params):
+    """Passive muscle damping C(v) = b2 v² + b1 v + b0 of eq. (3.8), v in m/s, C in N s/m.
+
+    The damper must dissipate: C(v) ≥ 0 for every v, which for a quadratic means
+    ``b0 ≥ 0``, ``b2 ≥ 0`` and ``b1² ≤ 4 b0 b2``. A non-dissipative "damper" would pump
+    energy into the joint, so it is refused at construction.
+    """
+
+    b0_n_s_per_m: float = Field(ge=0.0)
+    b1_n_s2_per_m2: float = 0.0
+    b2_n_s3_per_m3: float = Field(default=0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _dissipative(self) -> Self:
+        b0, b1, b2 = self.coefficients()
+        if b1 * b1 > 4.0 * b0 * b2 * (1.0 + 1e-12):
+            raise ValueError(
+                f"C(v) must be >= 0 for all v (a damper dissipates): need "
+                f"b1_n_s2_per_m2**2 <= 4*b0*b2, got b1={b1}, b0={b0}, b2={b2}"
+            )
+        return self
+
+    def __call__(self, v_m_per_s: float) -> float:
+        return self.b0_n_s_per_m + v_m_per_s * (self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3)
+
+    def coefficients(self) -> tuple[float, float, float]:
+        """(b0, b1, b2), ascending powers."""
+        return (self.b0_n_s_per_m, self.b1_n_s2_per_m2, self.b2_n_s3_per_m3)
+
+
+class BraidGeometry(_Params):
+    """Rest geometry of one braided muscle (sleeve over tube).
+
+    ``braid_angle_rad`` is the weave angle α0 between a thread and the muscle axis at
+    rest; it must lie below the neutral angle arccos(1/√3) ≈ 54.7°, beyond which the
+    muscle would extend instead of contract. ``tondu_k`` is the correction factor of
+    eq. (3.3).
+    """
+
+    rest_length_m: float = Field(gt=0.0)
+    rest_diameter_m: float = Field(gt=0.0)
+    braid_angle_rad: float = Field(gt=0.0, lt=math.acos(1.0 / math.sqrt(3.0)))
+    tondu_k: float = Field(default=1.0, gt=0.0)
+
+
+class MuscleParams(_Params):
+    """Passive (phenomenological) elements of the muscle pair and one muscle's geometry."""
+
+    stiffness_inflation: StiffnessPolynomial
+    stiffness_deflation: StiffnessPolynomial
+    damping_inflation: DampingPolynomial
+    damping_deflation: DampingPolynomial
+    geometry: BraidGeometry
+
+
+class StopParams(_Params):
+    """The joint's end stops: a stiff unilateral spring-damper (Kelvin–Voigt contact)."""
+
+    stiffness_n_m_per_rad: float = Field(gt=0.0)
+    damping_n_m_s_per_rad: float = Field(ge=0.0)
+
+
+class JointParams(_Params):
+    """Geometry and masses of the elbow of Fig. 3.3.
+
+    ``load_distance_m`` is L (joint to the load's centre), ``load_disk_radius_m`` is R,
+    ``muscle_moment_arm_m`` is r. Angles are θ about the 45° mid position.
+    """
+
+    forearm_mass_kg: float = Field(gt=0.0)
+    load_mass_kg: float = Field(ge=0.0)
+    load_distance_m: float = Field(gt=0.0)
+    load_disk_radius_m: float = Field(ge=0.0)
+    muscle_moment_arm_m: float = Field(gt=0.0)
+    gravity_m_per_s2: float = Field(gt=0.0)
+    angle_min_rad: float = Field(gt=-math.pi / 2, lt=math.pi / 2)
+    angle_max_rad: float = Field(gt=-math.pi / 2, lt=math.pi / 2)
+    stop: StopParams
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.angle_min_rad < self.angle_max_rad:
+            raise ValueError(
+                f"angle_min_rad ({self.angle_min_rad}) must be < angle_max_rad "
+                f"({self.angle_max_rad})"
+            )
+        return self
+
+    @property
+    def inertia_kg_m2(self) -> float:
+        """I of eq. (3.13): forearm rod about its end plus the load disk at distance L."""
+        L = self.load_distance_m
+        return (
+            self.forearm_mass_kg * L * L / 3.0
+            + self.load_mass_kg * self.load_disk_radius_m**2 / 2.0
+            + self.load_mass_kg * L * L
+        )
+
+    @property
+    def gravity_torque_n_m(self) -> float:
+        """Peak gravity torque (M_l g L + M_f g L/2) of eq. (3.12)."""
+        L = self.load_distance_m
+        return (self.load_mass_kg * L + self.forearm_mass_kg * L / 2.0) * self.gravity_m_per_s2
+
+
+class InputLimits(_Params):
+    """Saturation of the thesis plant's input U (a force difference, N)."""
+
+    input_min_n: float
+    input_max_n: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.input_min_n < self.input_max_n:
+            raise ValueError(
+                f"input_min_n ({self.input_min_n}) must be < input_max_n ({self.input_max_n})"
+            )
+        return self
+
+
+class SensorParams(_Params):
+    """The angle sensor: a potentiometer read by an A/D channel.
+
+    ``velocity`` selects what the controller gets as angular velocity: ``"true"`` hands
+    it the plant state (an ideal observer), ``"difference"`` a backward difference of the
+    quantised, noisy angle through a first-order low-pass at ``velocity_cutoff_hz``, as a
+    rig without a tachometer would compute it.
+    """
+
+    travel_rad: float = Field(gt=0.0)
+    bits: int = Field(ge=1, le=32)
+    noise_std_rad: float = Field(ge=0.0)
+    velocity: Literal["true", "difference"]
+    velocity_cutoff_hz: float = Field(gt=0.0)
+
+    @property
+    def resolution_rad(self) -> float:
+        """One least-significant bit of the A/D channel across the full travel."""
+        return self.travel_rad / float(2**self.bits)
+
+
+class BacksteppingParams(_Params):
+    """Integrator backstepping, eq. (4.21). ``gain`` is the thesis's N (must exceed 1)."""
+
+    gain: float = Field(gt=1.0)
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+
+class PidParams(_Params):
+    """A digital PID as configured on a rig.
+
+    Output is the plant input (N on the thesis plant). ``action`` says which way the
+    output must move to raise the angle: ``"direct"`` (more output, more angle) or
+    ``"reverse"`` (more output, less angle; the thesis plant, since U = F_ct - F_cb).
+    The derivative acts on the measurement (no kick on reference steps) through a
+    first-order filter of time constant ``derivative_filter_s``.
+    """
+
+    kp_n_per_rad: float = Field(ge=0.0)
+    ki_n_per_rad_s: float = Field(ge=0.0)
+    kd_n_s_per_rad: float = Field(ge=0.0)
+    derivative_filter_s: float = Field(gt=0.0)
+    output_min_n: float
+    output_max_n: float
+    anti_windup: Literal["clamp", "back-calculation", "none"]
+    tracking_time_s: float = Field(gt=0.0)
+    action: Literal["direct", "reverse"]
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.output_min_n < self.output_max_n:
+            raise ValueError(
+                f"output_min_n ({self.output_min_n}) must be < output_max_n "
+                f"({self.output_max_n})"
+            )
+        return self
+
+
+class ControllerParams(_Params):
+    backstepping: BacksteppingParams
+    pid: PidParams
+
+
+class SimulationParams(_Params):
+    """Integration and evaluation settings.
+
+    ``max_plant_step_s`` bounds the fixed RK4 step; the plant takes an integer number of
+    steps per controller sample. ``transient_s`` is where the metrics window starts.
+    """
+
+    max_plant_step_s: float = Field(gt=0.0, le=0.01)
+    transient_s: float = Field(ge=0.0)
+
+
+class RigParams(_Params):
+    """Everything that defines a rig: a preset file holds exactly this."""
+
+    name: str
+    description: str = ""
+    joint: JointParams
+    muscle: MuscleParams
+    input: InputLimits
+    sensor: SensorParams
+    controller: ControllerParams
+    simulation: SimulationParams
+
+    @model_validator(mode="after")
+    def _physical(self) -> Self:
+        # Passive stiffness must be positive over the joint's workspace: a negative K
+        # would make a passive muscle push the joint away from rest.
+        r = self.joint.muscle_moment_arm_m
+        x_lo = r * math.sin(self.joint.angle_min_rad)
+        x_hi = r * math.sin(self.joint.angle_max_rad)
+        xs = np.linspace(x_lo, x_hi, 201)
+        for name in ("stiffness_inflation", "stiffness_deflation"):
+            poly: StiffnessPolynomial = getattr(self.muscle, name)
+            worst = min(poly(float(x)) for x in xs)
+            if worst <= 0.0:
+                raise ValueError(
+                    f"muscle.{name}: K(x) must be > 0 over the workspace "
+                    f"x in [{x_lo:.4g}, {x_hi:.4g}] m, but its minimum there is {worst:.4g} N/m"
+                )
+        # The end stop must be resolvable by the fixed plant step (RK4 is stable for
+        # |lambda dt| < 2.8; we keep a wide margin for accuracy).
+        omega_stop = math.sqrt(self.joint.stop.stiffness_n_m_per_rad / self.joint.inertia_kg_m2)
+        if omega_stop * self.simulation.max_plant_step_s > 0.5:
+            raise ValueError(
+                f"joint.stop.stiffness_n_m_per_rad = {self.joint.stop.stiffness_n_m_per_rad} "
+                f"is too stiff for simulation.max_plant_step_s = "
+                f"{self.simulation.max_plant_step_s} (need sqrt(k/I)*dt <= 0.5, got "
+                f"{omega_stop * self.simulation.max_plant_step_s:.3g})"
+            )
+        return self
+
+
+def validation_error_to_config_error(exc: Exception, source: str) -> ConfigError:
+    """Turn a pydantic ``ValidationError`` into one line that names field, value, rule."""
+    from pydantic import ValidationError
+
+    if not isinstance(exc, ValidationError):
+        return ConfigError(f"{source}: {exc}")
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        kind = err["type"]
+        if kind == "extra_forbidden":
+            parts.append(f"unknown field '{loc}' (check the spelling; see the thesis preset)")
+        elif kind == "missing":
+            parts.append(f"missing field '{loc}'")
+        else:
+            msg = err["msg"].removeprefix("Value error, ")
+            where = f"field '{loc}' " if loc else ""
+            value = err.get("input")
+            shown = "" if isinstance(value, dict) else f"= {value!r} "
+            parts.append(f"{where}{shown}is invalid: {msg}")
+    return ConfigError(f"{source}: " + "; ".join(parts))

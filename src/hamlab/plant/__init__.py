@@ -1,0 +1,5 @@
+"""Plants: the thesis elbow of eq. (3.12) (and, later, the hydraulic rig twin)."""
+
+from hamlab.plant.model import ThesisPlant
+
+__all__ = ["ThesisPlant"]

@@ -1,0 +1,123 @@
+"""Plant objects: the stateful wrappers over the pure dynamics.
+
+A plant exposes ``dynamics(t, x, u)`` and ``output(t, x, u)`` (pure), a Gymnasium-style
+lifecycle (``reset``, ``step``, ``close``) for loops that drive it sample by sample, and
+``to_nlsys()`` for python-control. The simulator's compiled loop uses the packed
+parameters and the same equations (:mod:`hamlab.plant.thesis`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.errors import ConfigError
+from hamlab.params.models import RigParams
+from hamlab.params.presets import load_preset
+from hamlab.plant import thesis
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class ThesisPlant:
+    """The thesis elbow of eq. (3.12): input U in N, state (θ rad, θ̇ rad/s), output θ.
+
+    Examples
+    --------
+    >>> plant = ThesisPlant()
+    >>> x = plant.reset(state=[0.0, 0.0])
+    >>> u = plant.equilibrium_input_n(0.0)
+    >>> bool(abs(plant.step(u, 1.0)[0]) < 1e-9)
+    True
+    """
+
+    kind = "thesis"
+    state_names = ("theta_rad", "omega_rad_per_s")
+    input_names = ("u_n",)
+    output_names = ("theta_rad",)
+
+    def __init__(self, params: RigParams | None = None) -> None:
+        self.params = params if params is not None else load_preset("thesis")
+        self.packed = thesis.pack(self.params)
+        self._state = np.zeros(2)
+        self._t_s = 0.0
+
+    # -- pure functions -------------------------------------------------------------
+    def dynamics(self, t_s: float, x: npt.ArrayLike, u: npt.ArrayLike) -> FloatArray:
+        """dx/dt at state ``x`` under input ``u`` (N)."""
+        xa = np.asarray(x, dtype=float)
+        return thesis.dynamics(t_s, xa, float(np.asarray(u, dtype=float).reshape(-1)[0]), self.packed)
+
+    def output(self, t_s: float, x: npt.ArrayLike, u: npt.ArrayLike | None = None) -> FloatArray:
+        """The measured quantity: the joint angle θ (rad)."""
+        return np.asarray(x, dtype=float)[:1].copy()
+
+    @property
+    def input_limits_n(self) -> tuple[float, float]:
+        return (self.params.input.input_min_n, self.params.input.input_max_n)
+
+    def equilibrium_input_n(self, theta_rad: float) -> float:
+        """The input that holds the joint still at ``theta_rad`` (static torque balance)."""
+        return float(thesis.equilibrium_input_n(theta_rad, self.packed))
+
+    def energy_j(self, theta_rad: npt.ArrayLike, omega_rad_per_s: npt.ArrayLike) -> FloatArray:
+        """Stored mechanical energy (see :func:`hamlab.plant.thesis.energy_j`)."""
+        return thesis.energy_j(np.asarray(theta_rad), np.asarray(omega_rad_per_s), self.packed)
+
+    # -- lifecycle ------------------------------------------------------------------
+    def reset(self, *, state: npt.ArrayLike | None = None, seed: int | None = None) -> FloatArray:
+        """Put the joint at rest at the mid angle, or at ``state`` = (θ, θ̇)."""
+        del seed  # the thesis plant is deterministic
+        x0 = np.zeros(2) if state is None else np.asarray(state, dtype=float).reshape(2)
+        if not np.all(np.isfinite(x0)):
+            raise ConfigError(f"plant state {x0.tolist()} must be finite")
+        self._state = x0.copy()
+        self._t_s = 0.0
+        return self._state.copy()
+
+    def step(self, u_n: float, duration_s: float) -> FloatArray:
+        """Hold ``u_n`` (clipped to the input limits) for ``duration_s``; return the state."""
+        if not duration_s > 0:
+            raise ConfigError(f"step duration_s = {duration_s!r} must be > 0")
+        lo, hi = self.input_limits_n
+        u = min(max(float(u_n), lo), hi)
+        n = max(1, math.ceil(duration_s / self.params.simulation.max_plant_step_s - 1e-9))
+        dt = duration_s / n
+        th, w = float(self._state[0]), float(self._state[1])
+        for _ in range(n):
+            th, w = thesis.rk4_step(th, w, u, dt, self.packed)
+        self._state = np.array([th, w])
+        self._t_s += duration_s
+        return self._state.copy()
+
+    def close(self) -> None:
+        """Nothing to release for a simulated plant."""
+
+    def __enter__(self) -> ThesisPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- interop --------------------------------------------------------------------
+    def to_nlsys(self, name: str = "oham_elbow") -> Any:
+        """This plant as a python-control ``NonlinearIOSystem`` (needs ``control``)."""
+        try:
+            import control as ct
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("to_nlsys needs python-control: pip install 'hamlab[control]'") from exc
+        packed = self.packed
+
+        def updfcn(t: float, x: FloatArray, u: FloatArray, params: dict[str, Any]) -> FloatArray:
+            return thesis.dynamics(t, x, float(u[0]), packed)
+
+        def outfcn(t: float, x: FloatArray, u: FloatArray, params: dict[str, Any]) -> FloatArray:
+            return x[:1]
+
+        return ct.nlsys(
+            updfcn, outfcn, inputs=["u_n"], outputs=["theta_rad"],
+            states=list(self.state_names), name=name,
+        )  # fmt: skip

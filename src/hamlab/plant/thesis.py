@@ -1,0 +1,144 @@
+"""The thesis elbow, eq. (3.12) with (3.13): input U (N), state (θ, θ̇).
+
+    I θ̈ = −W sin(π/4 + θ) − U r cos θ − r² C(ẋ) θ̇ cos²θ − r² K(x) sin θ cos θ + τ_stop
+
+with W = (M_l L + M_f L/2) g, x = r sin θ, ẋ = r θ̇ cos θ, K = K_i + K_d, C = C_i + C_d.
+
+Inflation and deflation: in flexion the biceps inflates (K_i, C_i) while the triceps
+deflates (K_d, C_d), in extension the roles swap; because both muscles see the same x
+in (3.6)–(3.7), the sum entering (3.12) is K_i + K_d either way. The switch therefore
+matters per muscle (:mod:`hamlab.muscle.passive`, the rig twin) but not here.
+
+End stops: τ_stop is a stiff one-sided Kelvin–Voigt contact (see ``[joint.stop]`` in the
+thesis preset). It acts only past a limit and only pushes the joint back, so forces stay
+finite, the state is never clipped, and the contact dissipates energy.
+
+The equations are written once, as scalar numba functions on a packed parameter vector
+(:func:`pack`). The simulator's compiled loop calls them directly; the Python API and
+the tests call the very same functions (their ``py_func`` is the uncompiled source).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from hamlab.params.models import RigParams
+
+FloatArray = npt.NDArray[np.float64]
+
+# Layout of the packed parameter vector.
+I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(13)
+N_PACKED = 13
+_SQRT_HALF = math.sqrt(0.5)
+
+
+def pack(params: RigParams) -> FloatArray:
+    """The plant's parameters as the float64 vector the equations take."""
+    j, m = params.joint, params.muscle
+    k = np.add(m.stiffness_inflation.coefficients(), m.stiffness_deflation.coefficients())
+    c = np.add(m.damping_inflation.coefficients(), m.damping_deflation.coefficients())
+    return np.array(
+        [
+            j.inertia_kg_m2,
+            j.gravity_torque_n_m,
+            j.muscle_moment_arm_m,
+            k[0], k[1], k[2],
+            c[0], c[1], c[2],
+            j.angle_min_rad,
+            j.angle_max_rad,
+            j.stop.stiffness_n_m_per_rad,
+            j.stop.damping_n_m_s_per_rad,
+        ],
+        dtype=np.float64,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def f2(x1: float, x2: float, p: FloatArray) -> float:
+    """f2(x1, x2) of eq. (4.7): the drift of θ̈, without the end stops."""
+    s = math.sin(x1)
+    c = math.cos(x1)
+    r = p[I_R]
+    x = r * s
+    v = r * x2 * c
+    k = p[I_K0] + x * (p[I_K1] + x * p[I_K2])
+    cv = p[I_C0] + v * (p[I_C1] + v * p[I_C2])
+    # sin(pi/4 + x1) = (sin x1 + cos x1)/sqrt(2)
+    grav = p[I_W] * _SQRT_HALF * (s + c)
+    return -(grav + r * r * cv * x2 * c * c + r * r * k * s * c) / p[I_INERTIA]
+
+
+@njit(cache=True)
+def g2(x1: float, p: FloatArray) -> float:
+    """g2(x1) = −(r/I) cos x1 of eq. (4.8): the input gain of θ̈."""
+    return -p[I_R] * math.cos(x1) / p[I_INERTIA]
+
+
+@njit(cache=True)
+def stop_torque_n_m(theta: float, omega: float, p: FloatArray) -> float:
+    """Torque of the end stops: one-sided spring-damper, only ever pushing back."""
+    if theta > p[I_TMAX]:
+        return min(0.0, -p[I_KSTOP] * (theta - p[I_TMAX]) - p[I_CSTOP] * omega)
+    if theta < p[I_TMIN]:
+        return max(0.0, -p[I_KSTOP] * (theta - p[I_TMIN]) - p[I_CSTOP] * omega)
+    return 0.0
+
+
+@njit(cache=True)
+def acceleration(theta: float, omega: float, u: float, p: FloatArray) -> float:
+    """θ̈ of eq. (3.12) plus the end stops."""
+    return f2(theta, omega, p) + g2(theta, p) * u + stop_torque_n_m(theta, omega, p) / p[I_INERTIA]
+
+
+@njit(cache=True)
+def rk4_step(theta: float, omega: float, u: float, dt: float, p: FloatArray) -> tuple[float, float]:
+    """One classical Runge–Kutta step of length ``dt`` with the input held constant."""
+    a1 = acceleration(theta, omega, u, p)
+    t2 = theta + 0.5 * dt * omega
+    w2 = omega + 0.5 * dt * a1
+    a2 = acceleration(t2, w2, u, p)
+    t3 = theta + 0.5 * dt * w2
+    w3 = omega + 0.5 * dt * a2
+    a3 = acceleration(t3, w3, u, p)
+    t4 = theta + dt * w3
+    w4 = omega + dt * a3
+    a4 = acceleration(t4, w4, u, p)
+    theta_new = theta + dt / 6.0 * (omega + 2.0 * w2 + 2.0 * w3 + w4)
+    omega_new = omega + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return theta_new, omega_new
+
+
+def dynamics(t_s: float, x: FloatArray, u: float, p: FloatArray) -> FloatArray:
+    """``dx/dt`` for state x = (θ, θ̇) in rad, rad/s and input U in N (a pure function)."""
+    return np.array([x[1], acceleration(float(x[0]), float(x[1]), float(u), p)])
+
+
+def energy_j(theta: float | FloatArray, omega: float | FloatArray, p: FloatArray) -> FloatArray:
+    """Stored energy: kinetic + gravity + passive springs + end-stop springs (J).
+
+    With U = 0 its time derivative is −r² C(ẋ) cos²θ θ̇² plus the (dissipative) stop
+    damping, never positive for a dissipative C.
+    """
+    th = np.asarray(theta, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    x = p[I_R] * np.sin(th)
+    spring = p[I_K0] * x**2 / 2 + p[I_K1] * x**3 / 3 + p[I_K2] * x**4 / 4
+    over = np.maximum(th - p[I_TMAX], 0.0) + np.minimum(th - p[I_TMIN], 0.0)
+    stop = 0.5 * p[I_KSTOP] * over**2
+    return np.asarray(0.5 * p[I_INERTIA] * w**2 - p[I_W] * np.cos(np.pi / 4 + th) + spring + stop)
+
+
+def equilibrium_input_n(theta: float | FloatArray, p: FloatArray) -> FloatArray:
+    """The U that holds the joint still at θ: the static torque balance of (3.12).
+
+    0 = −W sin(π/4 + θ) − U r cos θ − r² K(r sin θ) sin θ cos θ
+    """
+    th = np.asarray(theta, dtype=float)
+    r = p[I_R]
+    x = r * np.sin(th)
+    k = p[I_K0] + x * (p[I_K1] + x * p[I_K2])
+    return np.asarray(-p[I_W] * np.sin(np.pi / 4 + th) / (r * np.cos(th)) - r * k * np.sin(th))

@@ -1,0 +1,56 @@
+"""Figures of simulation results, sized and labelled for a paper (degrees at this edge)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from hamlab.sim.result import SimulationResult
+
+
+def plot_result(result: SimulationResult, *, path: str | Path | None = None, title: str | None = None) -> Figure:
+    """Three stacked panels: angle and reference, error (with the metrics window), input."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 6.0), constrained_layout=True)
+    ax_angle, ax_err, ax_u = fig.subplots(3, 1, sharex=True, height_ratios=[2.2, 1.2, 1.2])
+    t = result.time_s
+    m = result.metrics
+    ax_angle.plot(t, np.degrees(result.reference_rad), color="#1f77b4", lw=1.6, label="reference")
+    ax_angle.plot(t, np.degrees(result.theta_rad), color="#d62728", lw=1.2, ls="--", label="joint angle")
+    ax_angle.set_ylabel("angle θ (°)")
+    ax_angle.legend(loc="upper right", fontsize=8, frameon=False)
+    ax_angle.grid(alpha=0.3)
+
+    ax_err.plot(t, np.degrees(result.error_rad), color="#2ca02c", lw=1.0)
+    ax_err.axvspan(t[0], m.window_start_s, color="0.85", lw=0, label="transient (excluded)")
+    ax_err.axhline(0.0, color="0.4", lw=0.6)
+    ax_err.set_ylabel("error (°)")
+    ax_err.legend(loc="upper right", fontsize=8, frameon=False)
+    ax_err.grid(alpha=0.3)
+    ax_err.text(
+        0.01, 0.95,
+        f"max {m.max_error_deg:.3g}°   RMS {m.rms_error_deg:.3g}°"
+        + (f"   {m.max_error_pct_of_range:.3g} % of range" if m.max_error_pct_of_range is not None else ""),
+        transform=ax_err.transAxes, va="top", fontsize=8,
+    )  # fmt: skip
+
+    ax_u.step(t[:-1], result.u_applied_n[:-1], where="post", color="#9467bd", lw=1.0)
+    ax_u.set_ylabel("input U (N)")
+    ax_u.set_xlabel("time (s)")
+    ax_u.grid(alpha=0.3)
+    ax_u.set_xlim(t[0], t[-1])
+    if title is None:
+        info = result.info
+        title = f"{info.get('controller', '')} on the {info.get('plant', '')} plant: {info.get('reference', '')}"
+    fig.suptitle(title, fontsize=10)
+    if path is not None:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p, dpi=150)
+    return fig

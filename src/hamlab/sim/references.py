@@ -1,0 +1,191 @@
+"""Reference trajectories with the first and second derivatives backstepping needs.
+
+Every reference maps times (s) to ``(angle_rad, rate_rad_per_s, accel_rad_per_s2)``.
+
+* :class:`Sine` and :class:`Step` are analytic, derivatives included. An ideal step
+  (``rise_time_s = 0``) has zero derivatives away from its jump; with ``rise_time_s > 0``
+  the step is a minimum-jerk (quintic) transition with exact derivatives.
+* :class:`CsvReference` reads a recorded trajectory (``time_s`` and ``angle_deg`` or
+  ``angle_rad``). It is represented by a cubic smoothing spline
+  (:func:`scipy.interpolate.make_smoothing_spline`, smoothing chosen by generalised
+  cross-validation unless ``smoothing`` is given); the rate and acceleration are the
+  spline's analytic derivatives, so noise in the recording is not differentiated raw.
+  ``smoothing=0`` interpolates exactly. Outside the recorded span the reference holds
+  its end value with zero derivatives.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.errors import ConfigError, DataError
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class Reference(abc.ABC):
+    """A reference angle trajectory."""
+
+    @abc.abstractmethod
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(angle, rate, acceleration) at the given times."""
+
+    def sample(self, t_s: npt.ArrayLike) -> FloatArray:
+        """The reference on a time grid as an (n, 3) array: angle, rate, acceleration."""
+        a, r, acc = self.evaluate(t_s)
+        return np.ascontiguousarray(np.column_stack([a, r, acc]), dtype=np.float64)
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+@dataclass(frozen=True)
+class Sine(Reference):
+    """offset + amplitude · sin(2π f t + phase)."""
+
+    frequency_hz: float
+    amplitude_rad: float
+    offset_rad: float = 0.0
+    phase_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.frequency_hz) and self.frequency_hz > 0):
+            raise ConfigError(f"sine frequency_hz = {self.frequency_hz!r} must be > 0")
+        for name in ("amplitude_rad", "offset_rad", "phase_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"sine {name} = {getattr(self, name)!r} must be finite")
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        w = 2.0 * math.pi * self.frequency_hz
+        ph = w * t + self.phase_rad
+        return (
+            self.offset_rad + self.amplitude_rad * np.sin(ph),
+            self.amplitude_rad * w * np.cos(ph),
+            -self.amplitude_rad * w * w * np.sin(ph),
+        )
+
+    def describe(self) -> str:
+        return (
+            f"sine {self.frequency_hz:g} Hz, ±{math.degrees(self.amplitude_rad):g}° "
+            f"about {math.degrees(self.offset_rad):g}°"
+        )
+
+
+@dataclass(frozen=True)
+class Step(Reference):
+    """From ``offset_rad`` to ``offset_rad + amplitude_rad`` at ``step_time_s``."""
+
+    amplitude_rad: float
+    step_time_s: float = 1.0
+    offset_rad: float = 0.0
+    rise_time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude_rad", "step_time_s", "offset_rad", "rise_time_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"step {name} = {getattr(self, name)!r} must be finite")
+        if self.rise_time_s < 0:
+            raise ConfigError(f"step rise_time_s = {self.rise_time_s!r} must be >= 0")
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        if self.rise_time_s == 0.0:
+            s = (t >= self.step_time_s).astype(float)
+            zero = np.zeros_like(t)
+            return self.offset_rad + self.amplitude_rad * s, zero, zero.copy()
+        T = self.rise_time_s
+        tau = np.clip((t - self.step_time_s) / T, 0.0, 1.0)
+        inside = (t > self.step_time_s) & (t < self.step_time_s + T)
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        ds = np.where(inside, 30 * tau**2 * (1 - tau) ** 2 / T, 0.0)
+        dds = np.where(inside, 60 * tau * (1 - tau) * (1 - 2 * tau) / T**2, 0.0)
+        a = self.amplitude_rad
+        return self.offset_rad + a * s, a * ds, a * dds
+
+    def describe(self) -> str:
+        return f"step of {math.degrees(self.amplitude_rad):g}° at {self.step_time_s:g} s"
+
+
+class CsvReference(Reference):
+    """A recorded reference from a CSV file (see the module docstring for the method)."""
+
+    def __init__(
+        self, time_s: npt.ArrayLike, angle_rad: npt.ArrayLike, *, smoothing: float | None = None,
+        source: str = "reference",
+    ) -> None:  # fmt: skip
+        from scipy.interpolate import CubicSpline, make_smoothing_spline
+
+        t = np.asarray(time_s, dtype=float)
+        y = np.asarray(angle_rad, dtype=float)
+        if t.ndim != 1 or t.shape != y.shape:
+            raise DataError(f"{source}: time and angle must be 1-D columns of equal length")
+        if t.size < 4:
+            raise DataError(f"{source}: {t.size} samples; a reference needs at least 4")
+        bad = ~(np.isfinite(t) & np.isfinite(y))
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise DataError(f"{source}: row {row + 1} holds a NaN or infinite value")
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            row = int(np.argmax(steps <= 0))
+            raise DataError(
+                f"{source}: time_s must increase strictly, but row {row + 2} "
+                f"({t[row + 1]!r}) follows {t[row]!r}"
+            )
+        if smoothing is not None and not (math.isfinite(smoothing) and smoothing >= 0):
+            raise ConfigError(f"reference smoothing = {smoothing!r} must be >= 0")
+        self.source = source
+        self.t_start_s, self.t_end_s = float(t[0]), float(t[-1])
+        if smoothing == 0.0:
+            self._spline = CubicSpline(t, y)
+        else:
+            self._spline = make_smoothing_spline(t, y, lam=smoothing)
+        self._d1 = self._spline.derivative(1)
+        self._d2 = self._spline.derivative(2)
+
+    @classmethod
+    def from_csv(cls, path: str | Path, *, smoothing: float | None = None) -> CsvReference:
+        """Read ``time_s`` and ``angle_deg`` (or ``angle_rad``); ``#`` lines are comments."""
+        import pandas as pd
+
+        p = Path(path)
+        if not p.is_file():
+            raise DataError(f"reference file {str(p)!r} does not exist")
+        try:
+            frame = pd.read_csv(p, comment="#", skipinitialspace=True)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise DataError(f"{p}: not a readable CSV file ({exc})") from None
+        cols = [str(c).strip() for c in frame.columns]
+        frame.columns = cols
+        if "time_s" not in cols:
+            raise DataError(f"{p}: missing column 'time_s' (found: {', '.join(cols)})")
+        if "angle_deg" in cols:
+            angle = np.deg2rad(pd.to_numeric(frame["angle_deg"], errors="coerce").to_numpy(float))
+        elif "angle_rad" in cols:
+            angle = pd.to_numeric(frame["angle_rad"], errors="coerce").to_numpy(float)
+        else:
+            raise DataError(
+                f"{p}: missing column 'angle_deg' or 'angle_rad' (found: {', '.join(cols)})"
+            )
+        t = pd.to_numeric(frame["time_s"], errors="coerce").to_numpy(float)
+        return cls(t, angle, smoothing=smoothing, source=str(p))
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        tc = np.clip(t, self.t_start_s, self.t_end_s)
+        inside = (t >= self.t_start_s) & (t <= self.t_end_s)
+        return (
+            np.asarray(self._spline(tc), dtype=float),
+            np.where(inside, self._d1(tc), 0.0),
+            np.where(inside, self._d2(tc), 0.0),
+        )
+
+    def describe(self) -> str:
+        return f"recorded reference {self.source}"

@@ -1,0 +1,115 @@
+"""The result of a closed-loop run: every signal, the metrics, tables and a figure.
+
+Signals are SI with units in their names; ``to_pandas``/``to_csv`` add degree columns
+for the angles, since that is what people read.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.sim.metrics import TrackingMetrics, tracking_metrics
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Signals at every control sample t_k = k T, k = 0..n.
+
+    ``u_command_n`` is what the controller asked for at t_k, ``u_applied_n`` what the
+    saturated actuator held over [t_k, t_{k+1}). The last sample's input is computed
+    but never applied. ``stop_contact`` marks samples with the joint past a limit.
+    """
+
+    time_s: FloatArray
+    reference_rad: FloatArray
+    reference_rate_rad_per_s: FloatArray
+    reference_accel_rad_per_s2: FloatArray
+    theta_rad: FloatArray
+    omega_rad_per_s: FloatArray
+    theta_measured_rad: FloatArray
+    omega_measured_rad_per_s: FloatArray
+    u_command_n: FloatArray
+    u_applied_n: FloatArray
+    stop_contact: npt.NDArray[np.bool_]
+    transient_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def metrics(self) -> TrackingMetrics:
+        """Tracking metrics over the window after ``transient_s`` (see :mod:`hamlab.sim.metrics`)."""
+        return tracking_metrics(
+            self.time_s, self.reference_rad, self.theta_rad, transient_s=self.transient_s,
+            input_n=self.u_applied_n, stop_contact=self.stop_contact,
+        )  # fmt: skip
+
+    @property
+    def error_rad(self) -> FloatArray:
+        """Tracking error, reference − true angle."""
+        return self.reference_rad - self.theta_rad
+
+    @property
+    def diverged(self) -> bool:
+        return not bool(np.all(np.isfinite(self.theta_rad)))
+
+    def signals(self) -> dict[str, FloatArray]:
+        """All signals by column name, SI plus degree columns for the angles."""
+        return {
+            "time_s": self.time_s,
+            "reference_rad": self.reference_rad,
+            "reference_rate_rad_per_s": self.reference_rate_rad_per_s,
+            "reference_accel_rad_per_s2": self.reference_accel_rad_per_s2,
+            "theta_rad": self.theta_rad,
+            "omega_rad_per_s": self.omega_rad_per_s,
+            "theta_measured_rad": self.theta_measured_rad,
+            "omega_measured_rad_per_s": self.omega_measured_rad_per_s,
+            "u_command_n": self.u_command_n,
+            "u_applied_n": self.u_applied_n,
+            "stop_contact": self.stop_contact.astype(np.int8),
+            "reference_deg": np.degrees(self.reference_rad),
+            "theta_deg": np.degrees(self.theta_rad),
+            "error_deg": np.degrees(self.error_rad),
+        }
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The signals as a DataFrame indexed by sample."""
+        import pandas as pd
+
+        return pd.DataFrame(self.signals())
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the signals to CSV, with the run's description as ``#`` comment lines."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        header = "".join(f"# {k}: {v}\n" for k, v in self.info.items())
+        with p.open("w", encoding="utf-8", newline="") as fh:
+            fh.write(header)
+            self.to_pandas().to_csv(fh, index=False, float_format="%.10g")
+        return p
+
+    def summary(self) -> dict[str, Any]:
+        """Metrics and run description, JSON-ready."""
+        return {**self.metrics.to_dict(), **{k: v for k, v in self.info.items()}}
+
+    def plot(self, path: str | Path | None = None, *, title: str | None = None) -> Figure:
+        """Angle vs reference, tracking error and input, on a shared time axis.
+
+        Writes a PNG when ``path`` is given. Returns the figure.
+        """
+        from hamlab.sim.plotting import plot_result
+
+        return plot_result(self, path=path, title=title)
+
+    def to_json(self) -> str:
+        return json.dumps(self.summary(), indent=2, default=float)

@@ -1,0 +1,331 @@
+"""Closed-loop simulation of a plant under a sampled controller: one run, or a batch.
+
+:func:`simulate` runs the compiled loop of :mod:`hamlab.sim.kernel` and returns a
+:class:`~hamlab.sim.result.SimulationResult`. :func:`simulate_batch` runs thousands of
+plant variants on all cores and returns their metrics. :mod:`hamlab.sim.reference_loop`
+holds the slow, plain-Python loop the tests compare both with.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.control.base import KIND_OPEN_LOOP, Controller, Measurement, ReferenceSample
+from hamlab.control.open_loop import OpenLoop
+from hamlab.errors import ConfigError
+from hamlab.params.models import RigParams, SensorParams
+from hamlab.plant import thesis
+from hamlab.plant.model import ThesisPlant
+from hamlab.sim import kernel
+from hamlab.sim.references import Reference
+from hamlab.sim.result import SimulationResult
+from hamlab.sim.sensor import noise_sequence, pack_sensor
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LoopSetup:
+    """Everything a run needs, resolved and checked once (shared by all loops)."""
+
+    n: int
+    n_sub: int
+    sample_period_s: float
+    time_s: FloatArray
+    ref: FloatArray
+    u_open: FloatArray
+    x0: FloatArray
+    sensor: SensorParams
+    transient_s: float
+    i_start: int
+
+
+def prepare(
+    plant: ThesisPlant,
+    controller: Controller,
+    reference: Reference,
+    *,
+    duration_s: float,
+    sensor: SensorParams | None = None,
+    initial_state: npt.ArrayLike | None = None,
+    transient_s: float | None = None,
+) -> LoopSetup:
+    """Resolve the time grid, reference samples and initial state of a run."""
+    ts = controller.sample_period_s
+    if not (isinstance(duration_s, float | int) and math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"duration_s = {duration_s!r} is invalid: expected a number > 0")
+    n = round(duration_s / ts)
+    if n < 2:
+        raise ConfigError(
+            f"duration_s = {duration_s!r} is shorter than two controller samples of {ts:g} s"
+        )
+    if abs(n * ts - duration_s) > 1e-6 * max(duration_s, 1.0):
+        raise ConfigError(
+            f"duration_s = {duration_s!r} is not a whole number of controller samples "
+            f"(sample_period_s = {ts:g} s)"
+        )
+    max_step = plant.params.simulation.max_plant_step_s
+    n_sub = max(1, math.ceil(ts / max_step - 1e-9))
+    t = np.arange(n + 1, dtype=np.float64) * ts
+    ref = reference.sample(t)
+    if initial_state is None:
+        x0 = np.array([ref[0, 0], 0.0])
+    else:
+        x0 = np.asarray(initial_state, dtype=float).reshape(-1)
+        if x0.shape != (2,) or not np.all(np.isfinite(x0)):
+            raise ConfigError(
+                f"initial_state = {initial_state!r} is invalid: expected (theta_rad, omega_rad_per_s)"
+            )
+    u_open = controller.command_at(t) if isinstance(controller, OpenLoop) else np.zeros(0)
+    tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
+    if not 0 <= tr < n * ts:
+        raise ConfigError(
+            f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration"
+        )
+    return LoopSetup(
+        n=n, n_sub=n_sub, sample_period_s=ts, time_s=t, ref=ref, u_open=u_open, x0=x0,
+        sensor=sensor if sensor is not None else plant.params.sensor, transient_s=tr,
+        i_start=int(np.searchsorted(t, tr - 1e-12)),
+    )  # fmt: skip
+
+
+def _start_controller(controller: Controller, plant: ThesisPlant, setup: LoopSetup, hold_start: bool, seed: int | None) -> None:
+    controller.reset(seed=seed)
+    if hold_start:
+        th0 = float(setup.x0[0])
+        controller.bumpless_start(
+            plant.equilibrium_input_n(th0), Measurement(th0, float(setup.x0[1])),
+            ReferenceSample(*setup.ref[0]),
+        )  # fmt: skip
+
+
+def simulate(
+    plant: ThesisPlant,
+    controller: Controller,
+    reference: Reference,
+    *,
+    duration_s: float,
+    sensor: SensorParams | None = None,
+    seed: int | None = 0,
+    initial_state: npt.ArrayLike | None = None,
+    transient_s: float | None = None,
+    hold_start: bool = True,
+) -> SimulationResult:
+    """Simulate the closed loop for ``duration_s`` (a whole number of controller samples).
+
+    Parameters
+    ----------
+    plant, controller, reference
+        What to run. The controller's ``sample_period_s`` sets the sampling; the plant
+        integrates with fixed RK4 steps of at most ``simulation.max_plant_step_s``.
+    sensor
+        Sensor settings; default the plant preset's ``[sensor]``.
+    seed
+        Seeds the sensor noise (if any): the same seed gives the same run.
+    initial_state
+        (θ, θ̇) at t = 0; default at rest at the reference's initial angle.
+    transient_s
+        Start of the metrics window; default the preset's ``simulation.transient_s``.
+    hold_start
+        Start the controller bumplessly at the input that holds the initial angle, as
+        the rig's valves pre-set the muscles before the loop is closed (this matters
+        only for controllers with state, i.e. PID's integrator).
+
+    Examples
+    --------
+    >>> from hamlab import load_preset
+    >>> from hamlab.control import Backstepping
+    >>> from hamlab.plant import ThesisPlant
+    >>> from hamlab.sim import Sine, simulate
+    >>> rig = load_preset("thesis")
+    >>> res = simulate(ThesisPlant(rig), Backstepping.from_params(rig),
+    ...                Sine(0.1, np.deg2rad(20.0)), duration_s=20.0)
+    >>> bool(res.metrics.max_error_deg < 0.5)
+    True
+    """
+    setup = prepare(
+        plant, controller, reference, duration_s=duration_s, sensor=sensor,
+        initial_state=initial_state, transient_s=transient_s,
+    )  # fmt: skip
+    _start_controller(controller, plant, setup, hold_start, seed)
+    spec = controller.kernel_spec()
+    sp = setup.sensor
+    noise = noise_sequence(sp, setup.n + 1, seed)
+    out = np.empty((setup.n + 1, kernel.N_COLS))
+    lo, hi = plant.input_limits_n
+    kernel.run_core(
+        float(setup.x0[0]), float(setup.x0[1]), setup.n, setup.n_sub, setup.sample_period_s,
+        plant.packed, spec.kind, spec.params, spec.state.copy(), spec.model, setup.ref,
+        setup.u_open, noise, 0.0, pack_sensor(sp, setup.sample_period_s), np.zeros(3), lo, hi,
+        setup.i_start, True, out,
+    )  # fmt: skip
+    return make_result(out, setup, plant, controller, reference, seed)
+
+
+def make_result(
+    out: FloatArray, setup: LoopSetup, plant: ThesisPlant, controller: Controller,
+    reference: Reference, seed: int | None,
+) -> SimulationResult:  # fmt: skip
+    """Wrap a recorded trajectory (columns of :mod:`hamlab.sim.kernel`) as a result."""
+    info: dict[str, Any] = {
+        "plant": plant.kind,
+        "preset": plant.params.name,
+        "controller": controller.name,
+        "reference": reference.describe(),
+        "sample_period_s": setup.sample_period_s,
+        "plant_step_s": setup.sample_period_s / setup.n_sub,
+        "duration_s": setup.n * setup.sample_period_s,
+        "seed": seed,
+    }
+    return SimulationResult(
+        time_s=setup.time_s,
+        reference_rad=setup.ref[:, 0].copy(),
+        reference_rate_rad_per_s=setup.ref[:, 1].copy(),
+        reference_accel_rad_per_s2=setup.ref[:, 2].copy(),
+        theta_rad=out[:, kernel.C_THETA].copy(),
+        omega_rad_per_s=out[:, kernel.C_OMEGA].copy(),
+        theta_measured_rad=out[:, kernel.C_THETA_MEAS].copy(),
+        omega_measured_rad_per_s=out[:, kernel.C_OMEGA_MEAS].copy(),
+        u_command_n=out[:, kernel.C_U_CMD].copy(),
+        u_applied_n=out[:, kernel.C_U_APP].copy(),
+        stop_contact=out[:, kernel.C_CONTACT] > 0.5,
+        transient_s=setup.transient_s,
+        info=info,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Batches of plant variants
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Metrics of one closed-loop run per plant variant (errors in degrees)."""
+
+    max_error_deg: FloatArray
+    rms_error_deg: FloatArray
+    max_abs_input_n: FloatArray
+    stop_contact_s: FloatArray
+    diverged: npt.NDArray[np.bool_]
+    variants: dict[str, FloatArray]
+
+    def __len__(self) -> int:
+        return int(self.max_error_deg.size)
+
+    def to_pandas(self) -> Any:
+        import pandas as pd
+
+        return pd.DataFrame(
+            {
+                **self.variants,
+                "max_error_deg": self.max_error_deg,
+                "rms_error_deg": self.rms_error_deg,
+                "max_abs_input_n": self.max_abs_input_n,
+                "stop_contact_s": self.stop_contact_s,
+                "diverged": self.diverged,
+            }
+        )
+
+
+def thesis_variants(
+    params: RigParams, n: int, *, spread: float = 0.3, seed: int = 0
+) -> tuple[FloatArray, dict[str, FloatArray]]:
+    """``n`` packed thesis plants with the load mass and each K coefficient of K = K_i + K_d
+    scaled by independent factors uniform in [1 − spread, 1 + spread] (seeded).
+
+    Returns the (n, 13) packed array and the scale factors by name.
+    """
+    if not (isinstance(n, int) and n >= 1):
+        raise ConfigError(f"number of variants n = {n!r} must be an integer >= 1")
+    if not 0 <= spread < 1:
+        raise ConfigError(f"spread = {spread!r} must lie in [0, 1)")
+    rng = np.random.default_rng(seed)
+    scales = {
+        name: rng.uniform(1 - spread, 1 + spread, n)
+        for name in ("load_mass_scale", "k0_scale", "k1_scale", "k2_scale")
+    }
+    j = params.joint
+    base = thesis.pack(params)
+    out = np.tile(base, (n, 1))
+    m_l = j.load_mass_kg * scales["load_mass_scale"]
+    L = j.load_distance_m
+    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
+    out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    out[:, thesis.I_K0] *= scales["k0_scale"]
+    out[:, thesis.I_K1] *= scales["k1_scale"]
+    out[:, thesis.I_K2] *= scales["k2_scale"]
+    return np.ascontiguousarray(out), scales
+
+
+def simulate_batch(
+    plant: ThesisPlant,
+    controller: Controller,
+    reference: Reference,
+    variants: FloatArray,
+    *,
+    duration_s: float,
+    sensor: SensorParams | None = None,
+    seed: int = 0,
+    initial_state: npt.ArrayLike | None = None,
+    transient_s: float | None = None,
+    hold_start: bool = True,
+    variant_info: dict[str, FloatArray] | None = None,
+    progress: bool | None = None,
+    chunk_size: int = 500,
+) -> BatchResult:
+    """Run ``controller`` against every packed plant in ``variants`` (rows), on all cores.
+
+    ``plant`` supplies the input limits, the integration step and the defaults; the
+    controller keeps its own model (by default the nominal preset), so this measures
+    robustness to the variants. Sensor noise, when on, is seeded per variant from
+    ``seed``. A progress bar (stderr) shows chunks as they finish; by default it is on
+    when stderr is a terminal.
+    """
+    from tqdm import tqdm
+
+    P = np.ascontiguousarray(np.asarray(variants, dtype=np.float64))
+    if P.ndim != 2 or P.shape[1] != thesis.N_PACKED:
+        raise ConfigError(f"variants must have shape (n, {thesis.N_PACKED}), got {P.shape}")
+    setup = prepare(
+        plant, controller, reference, duration_s=duration_s, sensor=sensor,
+        initial_state=initial_state, transient_s=transient_s,
+    )  # fmt: skip
+    _start_controller(controller, plant, setup, hold_start, seed)
+    spec = controller.kernel_spec()
+    if spec.kind == KIND_OPEN_LOOP and setup.u_open.size == 0:
+        raise ConfigError("open-loop batch runs need an OpenLoop controller")
+    sp = setup.sensor
+    q = pack_sensor(sp, setup.sample_period_s)
+    seeds = np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
+    lo, hi = plant.input_limits_n
+    stats = np.empty((P.shape[0], kernel.N_STATS))
+    show = sys.stderr.isatty() if progress is None else progress
+    with tqdm(total=P.shape[0], desc="simulating variants", unit="run", disable=not show,
+              file=sys.stderr) as bar:  # fmt: skip
+        for start in range(0, P.shape[0], chunk_size):
+            stop = min(start + chunk_size, P.shape[0])
+            stats[start:stop] = kernel.run_batch(
+                P[start:stop], float(setup.x0[0]), float(setup.x0[1]), setup.n, setup.n_sub,
+                setup.sample_period_s, spec.kind, spec.params, spec.state, spec.model, setup.ref,
+                setup.u_open, sp.noise_std_rad, seeds[start:stop], q, lo, hi, setup.i_start,
+            )  # fmt: skip
+            bar.update(stop - start)
+    count = np.maximum(stats[:, kernel.S_COUNT], 1.0)
+    diverged = stats[:, kernel.S_DIVERGED] > 0
+    max_err = np.where(diverged, np.inf, np.degrees(stats[:, kernel.S_MAX_ERR]))
+    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, kernel.S_SUM_SQ] / count)))
+    return BatchResult(
+        max_error_deg=max_err,
+        rms_error_deg=rms,
+        max_abs_input_n=stats[:, kernel.S_MAX_ABS_U],
+        stop_contact_s=stats[:, kernel.S_CONTACT_SAMPLES] * setup.sample_period_s,
+        diverged=diverged,
+        variants=variant_info or {},
+    )
