@@ -7,8 +7,8 @@ import pytest
 
 matplotlib.use("Agg")
 
-from hamlab import load_preset  # noqa: E402
-from hamlab.params import RigParams  # noqa: E402
+from hamlab import load_preset
+from hamlab.params import RigParams
 
 
 @pytest.fixture(scope="session")

@@ -17,8 +17,13 @@ from hamlab.sim import Sine, simulate
 def test_backstepping_is_equation_4_21(rig: RigParams) -> None:
     ctrl = Backstepping.from_params(rig)
     j, m = rig.joint, rig.muscle
-    Ml, Mf, L, r, g = (j.load_mass_kg, j.forearm_mass_kg, j.load_distance_m,
-                       j.muscle_moment_arm_m, j.gravity_m_per_s2)  # fmt: skip
+    Ml, Mf, L, r, g = (
+        j.load_mass_kg,
+        j.forearm_mass_kg,
+        j.load_distance_m,
+        j.muscle_moment_arm_m,
+        j.gravity_m_per_s2,
+    )
     I, N = j.inertia_kg_m2, 10.0
     rng = np.random.default_rng(2)
     for _ in range(50):
@@ -28,11 +33,12 @@ def test_backstepping_is_equation_4_21(rig: RigParams) -> None:
         K = m.stiffness_inflation(x) + m.stiffness_deflation(x)
         C = m.damping_inflation(xd) + m.damping_deflation(xd)
         U = (1 / (-(r / I) * math.cos(x1))) * (
-            -N * (x2 + x1 - x1d - dx1d) + ddx1d
+            -N * (x2 + x1 - x1d - dx1d)
+            + ddx1d
             + (Ml * g * L + Mf * g * L / 2) / I * math.sin(math.pi / 4 + x1)
             + r**2 / I * C * x2 * math.cos(x1) ** 2
             + r**2 / I * K * math.sin(x1) * math.cos(x1)
-        )  # fmt: skip
+        )
         got = ctrl.step(0.0, Measurement(x1, x2), ReferenceSample(x1d, dx1d, ddx1d))
         assert got == pytest.approx(U, rel=1e-10)
 
@@ -43,14 +49,27 @@ def test_backstepping_gain_must_exceed_one(gain: float) -> None:
         Backstepping(gain=gain, sample_period_s=0.001)
 
 
-def _v2_run(ideal_rig: RigParams, ts: float, x0: list[float]) -> tuple[np.ndarray, np.ndarray, float]:
+def _v2_run(
+    ideal_rig: RigParams, ts: float, x0: list[float]
+) -> tuple[np.ndarray, np.ndarray, float]:
     from hamlab import load_preset
 
-    rig = load_preset("thesis", sensor={"bits": 32, "velocity": "true"},
-                      controller={"backstepping": {"sample_period_s": ts}})  # fmt: skip
-    res = simulate(ThesisPlant(rig), Backstepping.from_params(rig), Sine(0.1, math.radians(20.0)),
-                   duration_s=20.0, initial_state=x0, transient_s=10.0)  # fmt: skip
-    v2 = lyapunov_v2(res.theta_rad, res.omega_rad_per_s, res.reference_rad, res.reference_rate_rad_per_s)
+    rig = load_preset(
+        "thesis",
+        sensor={"bits": 32, "velocity": "true"},
+        controller={"backstepping": {"sample_period_s": ts}},
+    )
+    res = simulate(
+        ThesisPlant(rig),
+        Backstepping.from_params(rig),
+        Sine(0.1, math.radians(20.0)),
+        duration_s=20.0,
+        initial_state=x0,
+        transient_s=10.0,
+    )
+    v2 = lyapunov_v2(
+        res.theta_rad, res.omega_rad_per_s, res.reference_rad, res.reference_rate_rad_per_s
+    )
     return res.time_s, v2, res.metrics.max_error_deg
 
 
@@ -75,13 +94,23 @@ def test_tracking_error_falls_to_the_zoh_floor_and_pid_is_worse(ideal_rig: RigPa
     _, _, e1 = _v2_run(ideal_rig, 0.001, [0.0, 0.0])
     assert e1 < 0.05  # degrees, at 1 ms
     assert e2 / e1 == pytest.approx(2.0, rel=0.1)  # the floor is first order in T
-    pid = simulate(ThesisPlant(ideal_rig), PID.from_params(ideal_rig), Sine(0.1, math.radians(20.0)),
-                   duration_s=20.0, transient_s=10.0)  # fmt: skip
+    pid = simulate(
+        ThesisPlant(ideal_rig),
+        PID.from_params(ideal_rig),
+        Sine(0.1, math.radians(20.0)),
+        duration_s=20.0,
+        transient_s=10.0,
+    )
     assert pid.metrics.max_error_deg > 10 * e1
 
 
 def _pid(**kw: object) -> PID:
-    args: dict = {"kp_n_per_rad": 0.0, "ki_n_per_rad_s": 0.0, "kd_n_s_per_rad": 0.0, "sample_period_s": 0.01}
+    args: dict = {
+        "kp_n_per_rad": 0.0,
+        "ki_n_per_rad_s": 0.0,
+        "kd_n_s_per_rad": 0.0,
+        "sample_period_s": 0.01,
+    }
     args.update(kw)
     return PID(**args)
 
@@ -103,7 +132,9 @@ def test_pid_derivative_is_filtered_and_on_measurement() -> None:
     # A reference step gives no derivative kick.
     assert p.step(0.0, Measurement(0.0, 0.0), ReferenceSample(1.0)) == 0.0
     # A measurement ramp of slope 3 rad/s: the filtered derivative settles at −kd·3.
-    outs = [p.step(ts * k, Measurement(3.0 * ts * k, 0.0), ReferenceSample(1.0)) for k in range(1, 2000)]
+    outs = [
+        p.step(ts * k, Measurement(3.0 * ts * k, 0.0), ReferenceSample(1.0)) for k in range(1, 2000)
+    ]
     assert outs[-1] == pytest.approx(-kd * 3.0, rel=1e-6)
     # ... through a first-order lag of time constant tf: 63 % after tf.
     assert outs[round(tf / ts) - 1] == pytest.approx(-kd * 3.0 * (1 - math.exp(-1)), rel=0.03)
@@ -112,8 +143,14 @@ def test_pid_derivative_is_filtered_and_on_measurement() -> None:
 @pytest.mark.parametrize("mode", ["clamp", "back-calculation"])
 def test_pid_anti_windup_recovers_faster_than_none(mode: str) -> None:
     def run(aw: str) -> int:
-        p = _pid(kp_n_per_rad=1.0, ki_n_per_rad_s=10.0, output_min_n=-1.0, output_max_n=1.0,
-                 anti_windup=aw, tracking_time_s=0.05)  # fmt: skip
+        p = _pid(
+            kp_n_per_rad=1.0,
+            ki_n_per_rad_s=10.0,
+            output_min_n=-1.0,
+            output_max_n=1.0,
+            anti_windup=aw,
+            tracking_time_s=0.05,
+        )
         for k in range(300):  # saturated for 3 s on a large error
             p.step(0.01 * k, Measurement(0.0, 0.0), ReferenceSample(5.0))
         for k in range(300, 3000):  # the error reverses: count samples until the output leaves +1

@@ -16,7 +16,11 @@ from hamlab.units import INCH_M, LBF_PER_IN_TO_N_PER_M
 
 def test_thesis_numbers_and_derived_quantities(rig: RigParams) -> None:
     j = rig.joint
-    assert (j.load_distance_m, j.load_disk_radius_m, j.muscle_moment_arm_m) == (0.2032, 0.0508, 0.0127)
+    assert (j.load_distance_m, j.load_disk_radius_m, j.muscle_moment_arm_m) == (
+        0.2032,
+        0.0508,
+        0.0127,
+    )
     assert (j.forearm_mass_kg, j.load_mass_kg) == (0.1814, 1.2247)
     # MODEL-NOTES §4: I ≈ 0.0547 kg m², gravity torque peaks near 2.6 N m.
     assert j.inertia_kg_m2 == pytest.approx(
@@ -35,7 +39,9 @@ def test_stiffness_si_coefficients_are_the_thesis_fit_in_inches_and_lbf(rig: Rig
     k = rig.muscle.stiffness_inflation
     for x_in in np.linspace(0.0, 1.0, 11):
         thesis_lbf_per_in = 0.8614 * x_in**2 - 2.483 * x_in + 3.1702
-        assert k(x_in * INCH_M) == pytest.approx(thesis_lbf_per_in * LBF_PER_IN_TO_N_PER_M, rel=1e-12)
+        assert k(x_in * INCH_M) == pytest.approx(
+            thesis_lbf_per_in * LBF_PER_IN_TO_N_PER_M, rel=1e-12
+        )
 
 
 def test_consequences_of_the_unit_choice(rig: RigParams) -> None:
@@ -45,7 +51,9 @@ def test_consequences_of_the_unit_choice(rig: RigParams) -> None:
     theta = np.linspace(rig.joint.angle_min_rad, rig.joint.angle_max_rad, 181)
     r = rig.joint.muscle_moment_arm_m
     x = r * np.sin(theta)
-    k_sum = np.array([rig.muscle.stiffness_inflation(v) + rig.muscle.stiffness_deflation(v) for v in x])
+    k_sum = np.array(
+        [rig.muscle.stiffness_inflation(v) + rig.muscle.stiffness_deflation(v) for v in x]
+    )
     assert np.all(k_sum > 0)
     spring_torque = r**2 * k_sum * np.sin(theta) * np.cos(theta)
     assert np.max(np.abs(spring_torque)) < 0.06 * rig.joint.gravity_torque_n_m
@@ -70,13 +78,28 @@ def test_params_are_frozen(rig: RigParams) -> None:
 @pytest.mark.parametrize(
     ("overrides", "expected"),
     [
-        ({"joint": {"load_mass_kg": -1.0}}, r"field 'joint\.load_mass_kg' = -1\.0 is invalid: .*greater than or equal to 0"),
-        ({"joint": {"load_mass_kg": "heavy"}}, r"field 'joint\.load_mass_kg' = 'heavy' is invalid: .*valid number"),
+        (
+            {"joint": {"load_mass_kg": -1.0}},
+            r"field 'joint\.load_mass_kg' = -1\.0 is invalid: .*greater than or equal to 0",
+        ),
+        (
+            {"joint": {"load_mass_kg": "heavy"}},
+            r"field 'joint\.load_mass_kg' = 'heavy' is invalid: .*valid number",
+        ),
         ({"joint": {"lod_mass_kg": 1.0}}, r"unknown field 'joint\.lod_mass_kg'"),
-        ({"controller": {"backstepping": {"gain": 1.0}}}, r"field 'controller\.backstepping\.gain' = 1\.0 is invalid: .*greater than 1"),
+        (
+            {"controller": {"backstepping": {"gain": 1.0}}},
+            r"field 'controller\.backstepping\.gain' = 1\.0 is invalid: .*greater than 1",
+        ),
         ({"sensor": {"bits": 0}}, r"field 'sensor\.bits' = 0 is invalid"),
-        ({"sensor": {"velocity": "magic"}}, r"field 'sensor\.velocity' = 'magic' is invalid: .*'true' or 'difference'"),
-        ({"joint": {"angle_min_rad": 0.5, "angle_max_rad": 0.1}}, r"angle_min_rad \(0\.5\) must be < angle_max_rad"),
+        (
+            {"sensor": {"velocity": "magic"}},
+            r"field 'sensor\.velocity' = 'magic' is invalid: .*'true' or 'difference'",
+        ),
+        (
+            {"joint": {"angle_min_rad": 0.5, "angle_max_rad": 0.1}},
+            r"angle_min_rad \(0\.5\) must be < angle_max_rad",
+        ),
         ({"joint": {"stop": {"stiffness_n_m_per_rad": 1e7}}}, r"too stiff"),
         ({"muscle": {"stiffness_inflation": {"a0_n_per_m": -600.0}}}, r"K\(x\) must be > 0"),
         ({"joint": {"gravity_m_per_s2": float("nan")}}, r"gravity_m_per_s2"),
@@ -90,7 +113,7 @@ def test_bad_preset_fields_give_one_line_naming_the_field(overrides: dict, expec
 
 def test_user_toml_overrides_a_subset(tmp_path: Path) -> None:
     f = tmp_path / "heavy.toml"
-    f.write_text('[joint]\nload_mass_kg = 1.6\n\n[controller.backstepping]\ngain = 20.0\n')
+    f.write_text("[joint]\nload_mass_kg = 1.6\n\n[controller.backstepping]\ngain = 20.0\n")
     rig = load_preset(f)
     assert rig.name == "heavy"
     assert rig.joint.load_mass_kg == 1.6
@@ -101,7 +124,7 @@ def test_user_toml_overrides_a_subset(tmp_path: Path) -> None:
 def test_user_toml_errors_name_the_file(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[joint\nload_mass_kg = 1")
-    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
         load_preset(bad)
     wrong = tmp_path / "wrong.toml"
     wrong.write_text('extends = "nonexistent"\n')

@@ -9,16 +9,21 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from hamlab.params import RigParams
-from hamlab.plant import ThesisPlant
-from hamlab.plant import thesis
+from hamlab.plant import ThesisPlant, thesis
 
 
 def test_dynamics_is_equation_3_12(rig: RigParams) -> None:
     """Against (3.12) typed in from the thesis, with K = K_i + K_d, C = C_i + C_d."""
     plant = ThesisPlant(rig)
     j, m = rig.joint, rig.muscle
-    Ml, Mf, L, R, r, g = (j.load_mass_kg, j.forearm_mass_kg, j.load_distance_m,
-                          j.load_disk_radius_m, j.muscle_moment_arm_m, j.gravity_m_per_s2)  # fmt: skip
+    Ml, Mf, L, R, r, g = (
+        j.load_mass_kg,
+        j.forearm_mass_kg,
+        j.load_distance_m,
+        j.load_disk_radius_m,
+        j.muscle_moment_arm_m,
+        j.gravity_m_per_s2,
+    )
     I = Mf * L**2 / 3 + Ml * R**2 / 2 + Ml * L**2
     rng = np.random.default_rng(1)
     for _ in range(50):
@@ -26,8 +31,12 @@ def test_dynamics_is_equation_3_12(rig: RigParams) -> None:
         x, xd = r * math.sin(th), r * w * math.cos(th)
         K = m.stiffness_inflation(x) + m.stiffness_deflation(x)
         C = m.damping_inflation(xd) + m.damping_deflation(xd)
-        rhs = (-(Ml * g * L + Mf * g * L / 2) * math.sin(math.pi / 4 + th) - U * r * math.cos(th)
-               - r**2 * C * w * math.cos(th) ** 2 - r**2 * K * math.sin(th) * math.cos(th))  # fmt: skip
+        rhs = (
+            -(Ml * g * L + Mf * g * L / 2) * math.sin(math.pi / 4 + th)
+            - U * r * math.cos(th)
+            - r**2 * C * w * math.cos(th) ** 2
+            - r**2 * K * math.sin(th) * math.cos(th)
+        )
         assert plant.dynamics(0.0, [th, w], U) == pytest.approx([w, rhs / I], rel=1e-12)
 
 
@@ -44,7 +53,12 @@ def test_rk4_converges_at_fourth_order(rig: RigParams) -> None:
     x0, t_end = [0.3, 0.0], 1.0
     u = plant.equilibrium_input_n(0.0)  # swings about 0°, never reaching the stops
     exact = solve_ivp(
-        lambda t, x: plant.dynamics(t, x, u), (0, t_end), x0, method="DOP853", rtol=1e-13, atol=1e-13
+        lambda t, x: plant.dynamics(t, x, u),
+        (0, t_end),
+        x0,
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-13,
     ).y[:, -1]
     dts = [0.02, 0.01, 0.005, 0.0025]
     errs = [np.linalg.norm(_rk4_run(plant, x0, u, t_end, dt) - exact) for dt in dts]
@@ -63,8 +77,11 @@ def test_constant_input_settles_at_the_static_torque_balance(rig: RigParams) -> 
     r = j.muscle_moment_arm_m
     xm = r * math.sin(th)
     K = m.stiffness_inflation(xm) + m.stiffness_deflation(xm)
-    torque = (-j.gravity_torque_n_m * math.sin(math.pi / 4 + th) - u * r * math.cos(th)
-              - r**2 * K * math.sin(th) * math.cos(th))  # fmt: skip
+    torque = (
+        -j.gravity_torque_n_m * math.sin(math.pi / 4 + th)
+        - u * r * math.cos(th)
+        - r**2 * K * math.sin(th) * math.cos(th)
+    )
     assert abs(torque) < 1e-8
     assert plant.equilibrium_input_n(th) == pytest.approx(u, rel=1e-8)
 

@@ -44,47 +44,152 @@ def cli() -> None:
 
 
 @cli.command()
-@click.option("--preset", default="thesis", show_default=True, metavar="NAME|FILE.toml",
-              help="Built-in preset name, or a TOML file overriding any of its fields.")
-@click.option("--plant", type=click.Choice(["thesis"]), default="thesis", show_default=True,
-              help="Plant model: the thesis elbow of eq. (3.12), input U in newtons.")
-@click.option("--controller", type=click.Choice(["backstepping", "pid", "open-loop"]),
-              default="backstepping", show_default=True, help="Controller.")
-@click.option("--reference", default="sine", show_default=True, metavar="sine|step|FILE.csv",
-              help="Reference: a sine, a step, or a CSV with columns time_s and angle_deg.")
-@click.option("--frequency", type=click.FloatRange(min=0.0, min_open=True), default=0.1,
-              show_default=True, metavar="HZ", callback=_finite, help="Sine frequency.")
-@click.option("--amplitude", type=float, default=20.0, show_default=True, metavar="DEG",
-              callback=_finite, help="Sine amplitude, or step size.")
-@click.option("--offset", type=float, default=0.0, show_default=True, metavar="DEG",
-              callback=_finite, help="Reference offset from the 45° mid angle.")
-@click.option("--step-time", type=click.FloatRange(min=0.0), default=1.0, show_default=True,
-              metavar="S", callback=_finite, help="Time of the step.")
-@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=30.0,
-              show_default=True, metavar="S", callback=_finite, help="Simulated time.")
-@click.option("--sample-period", type=click.FloatRange(min=0.0, min_open=True, max=1.0),
-              default=None, metavar="S", callback=_finite,
-              help="Controller sample period [default: the preset's, 1 ms].")
-@click.option("--transient", type=click.FloatRange(min=0.0), default=None, metavar="S",
-              callback=_finite,
-              help="Start of the metrics window [default: the preset's, 5 s].")
-@click.option("--gain", type=click.FloatRange(min=1.0, min_open=True), default=None,
-              metavar="N", callback=_finite, help="Backstepping gain N (> 1).")
-@click.option("--input-n", type=float, default=None, metavar="N", callback=_finite,
-              help="Open-loop input U [default: the input that holds the initial angle].")
-@click.option("--noise", type=click.FloatRange(min=0.0), default=None, metavar="DEG",
-              callback=_finite, help="Sensor noise standard deviation.")
+@click.option(
+    "--preset",
+    default="thesis",
+    show_default=True,
+    metavar="NAME|FILE.toml",
+    help="Built-in preset name, or a TOML file overriding any of its fields.",
+)
+@click.option(
+    "--plant",
+    type=click.Choice(["thesis"]),
+    default="thesis",
+    show_default=True,
+    help="Plant model: the thesis elbow of eq. (3.12), input U in newtons.",
+)
+@click.option(
+    "--controller",
+    type=click.Choice(["backstepping", "pid", "open-loop"]),
+    default="backstepping",
+    show_default=True,
+    help="Controller.",
+)
+@click.option(
+    "--reference",
+    default="sine",
+    show_default=True,
+    metavar="sine|step|FILE.csv",
+    help="Reference: a sine, a step, or a CSV with columns time_s and angle_deg.",
+)
+@click.option(
+    "--frequency",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=0.1,
+    show_default=True,
+    metavar="HZ",
+    callback=_finite,
+    help="Sine frequency.",
+)
+@click.option(
+    "--amplitude",
+    type=float,
+    default=20.0,
+    show_default=True,
+    metavar="DEG",
+    callback=_finite,
+    help="Sine amplitude, or step size.",
+)
+@click.option(
+    "--offset",
+    type=float,
+    default=0.0,
+    show_default=True,
+    metavar="DEG",
+    callback=_finite,
+    help="Reference offset from the 45° mid angle.",
+)
+@click.option(
+    "--step-time",
+    type=click.FloatRange(min=0.0),
+    default=1.0,
+    show_default=True,
+    metavar="S",
+    callback=_finite,
+    help="Time of the step.",
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=30.0,
+    show_default=True,
+    metavar="S",
+    callback=_finite,
+    help="Simulated time.",
+)
+@click.option(
+    "--sample-period",
+    type=click.FloatRange(min=0.0, min_open=True, max=1.0),
+    default=None,
+    metavar="S",
+    callback=_finite,
+    help="Controller sample period [default: the preset's, 1 ms].",
+)
+@click.option(
+    "--transient",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    metavar="S",
+    callback=_finite,
+    help="Start of the metrics window [default: the preset's, 5 s].",
+)
+@click.option(
+    "--gain",
+    type=click.FloatRange(min=1.0, min_open=True),
+    default=None,
+    metavar="N",
+    callback=_finite,
+    help="Backstepping gain N (> 1).",
+)
+@click.option(
+    "--input-n",
+    type=float,
+    default=None,
+    metavar="N",
+    callback=_finite,
+    help="Open-loop input U [default: the input that holds the initial angle].",
+)
+@click.option(
+    "--noise",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    metavar="DEG",
+    callback=_finite,
+    help="Sensor noise standard deviation.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              metavar="DIR", help="Write track.csv, track.png and metrics.json here.")
-@click.option("--json", "as_json", is_flag=True,
-              help="Print exactly one JSON object (metrics and paths) on stdout.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="Write track.csv, track.png and metrics.json here.",
+)
+@click.option(
+    "--json",
+    "as_json",
+    is_flag=True,
+    help="Print exactly one JSON object (metrics and paths) on stdout.",
+)
 def track(
-    preset: str, plant: str, controller: str, reference: str, frequency: float, amplitude: float,
-    offset: float, step_time: float, duration: float, sample_period: float | None,
-    transient: float | None, gain: float | None, input_n: float | None, noise: float | None,
-    seed: int, out: Path | None, as_json: bool,
-) -> None:  # fmt: skip
+    preset: str,
+    plant: str,
+    controller: str,
+    reference: str,
+    frequency: float,
+    amplitude: float,
+    offset: float,
+    step_time: float,
+    duration: float,
+    sample_period: float | None,
+    transient: float | None,
+    gain: float | None,
+    input_n: float | None,
+    noise: float | None,
+    seed: int,
+    out: Path | None,
+    as_json: bool,
+) -> None:
     """Track a reference with a controller on the thesis elbow, and report the error.
 
     The default is the thesis case: backstepping (N = 10, 1 ms) tracking a ±20° sine at
@@ -136,7 +241,9 @@ def track(
         ctrl = PID.from_params(rig)
     else:
         u0 = the_plant.equilibrium_input_n(float(ref_span[0])) if input_n is None else input_n
-        ctrl = OpenLoop(u0, rig.controller.pid.sample_period_s if sample_period is None else sample_period)
+        ctrl = OpenLoop(
+            u0, rig.controller.pid.sample_period_s if sample_period is None else sample_period
+        )
 
     result = simulate(the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient)
     summary = result.summary()
@@ -181,7 +288,9 @@ def presets(name: str | None) -> None:
         return
     if name not in names:
         raise ConfigError(f"preset {name!r} is not built in (available: {', '.join(names)})")
-    click.echo((resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False)
+    click.echo(
+        (resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,8 +15,8 @@ preset; give it a different preset to study model error.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from hamlab._jit import jit
 from hamlab.control.base import (
     KIND_BACKSTEPPING,
     Controller,
@@ -31,18 +31,22 @@ from hamlab.params.presets import load_preset
 from hamlab.plant import thesis
 
 
-@njit(cache=True)
+@jit
 def backstepping_law(
-    x1: float, x2: float, x1d: float, x1d_dot: float, x1d_ddot: float, gain: float, model: FloatArray
+    x1: float,
+    x2: float,
+    x1d: float,
+    x1d_dot: float,
+    x1d_ddot: float,
+    gain: float,
+    model: FloatArray,
 ) -> float:
     """Eq. (4.20)/(4.21): U from the state, the reference and its derivatives."""
     u_prime = -gain * (x2 + x1 - x1d - x1d_dot) + x1d_ddot
     return (u_prime - thesis.f2(x1, x2, model)) / thesis.g2(x1, model)
 
 
-def lyapunov_v2(
-    x1: FloatArray, x2: FloatArray, x1d: FloatArray, x1d_dot: FloatArray
-) -> FloatArray:
+def lyapunov_v2(x1: FloatArray, x2: FloatArray, x1d: FloatArray, x1d_dot: FloatArray) -> FloatArray:
     """V2 = e²/2 + z²/2 of eq. (4.16), with e = x1 − x1d and z = x2 + e − ẋ1d."""
     e = np.asarray(x1) - np.asarray(x1d)
     z = np.asarray(x2) + e - np.asarray(x1d_dot)
@@ -93,4 +97,6 @@ class Backstepping(Controller):
         )
 
     def kernel_spec(self) -> KernelSpec:
-        return KernelSpec(KIND_BACKSTEPPING, np.array([self.gain]), np.zeros(1), self._packed_model.copy())
+        return KernelSpec(
+            KIND_BACKSTEPPING, np.array([self.gain]), np.zeros(1), self._packed_model.copy()
+        )

@@ -18,8 +18,8 @@ The derivative acts on the measurement, so a reference step gives no kick.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from hamlab._jit import jit
 from hamlab.control.base import (
     KIND_PID,
     Controller,
@@ -37,7 +37,7 @@ S_INT, S_DER, S_YPREV, S_INIT = range(4)
 _AW_CODES = {"none": 0.0, "clamp": 1.0, "back-calculation": 2.0}
 
 
-@njit(cache=True)
+@jit
 def pid_step(p: FloatArray, s: FloatArray, r: float, y: float, dt: float) -> float:
     """One PID sample; updates the state vector ``s`` in place and returns u."""
     sign = p[P_SIGN]
@@ -49,7 +49,7 @@ def pid_step(p: FloatArray, s: FloatArray, r: float, y: float, dt: float) -> flo
     s[S_DER] = d
     s[S_YPREV] = y
     v = p[P_KP] * e + s[S_INT] + d
-    u = min(max(v, p[P_UMIN]), p[P_UMAX])
+    u = float(min(max(v, p[P_UMIN]), p[P_UMAX]))
     aw = p[P_AW]
     if aw == 1.0:
         if not ((v >= p[P_UMAX] and e > 0.0) or (v <= p[P_UMIN] and e < 0.0)):
@@ -90,10 +90,15 @@ class PID(Controller):
         action: str = "direct",
     ) -> None:
         super().__init__(sample_period_s)
-        for field, value in (("kp_n_per_rad", kp_n_per_rad), ("ki_n_per_rad_s", ki_n_per_rad_s),
-                             ("kd_n_s_per_rad", kd_n_s_per_rad)):
+        for field, value in (
+            ("kp_n_per_rad", kp_n_per_rad),
+            ("ki_n_per_rad_s", ki_n_per_rad_s),
+            ("kd_n_s_per_rad", kd_n_s_per_rad),
+        ):
             if not (np.isfinite(value) and value >= 0):
-                raise ConfigError(f"PID {field} = {value!r} is invalid: expected a finite number >= 0")
+                raise ConfigError(
+                    f"PID {field} = {value!r} is invalid: expected a finite number >= 0"
+                )
         if not derivative_filter_s > 0:
             raise ConfigError(f"PID derivative_filter_s = {derivative_filter_s!r} must be > 0")
         if not tracking_time_s > 0:
@@ -109,15 +114,30 @@ class PID(Controller):
         if action not in ("direct", "reverse"):
             raise ConfigError(f"PID action = {action!r}: expected 'direct' or 'reverse'")
         self.kp_n_per_rad, self.ki_n_per_rad_s, self.kd_n_s_per_rad = (
-            float(kp_n_per_rad), float(ki_n_per_rad_s), float(kd_n_s_per_rad))  # fmt: skip
+            float(kp_n_per_rad),
+            float(ki_n_per_rad_s),
+            float(kd_n_s_per_rad),
+        )
         self.derivative_filter_s = float(derivative_filter_s)
         self.output_min_n, self.output_max_n = float(output_min_n), float(output_max_n)
-        self.anti_windup, self.tracking_time_s, self.action = anti_windup, float(tracking_time_s), action
+        self.anti_windup, self.tracking_time_s, self.action = (
+            anti_windup,
+            float(tracking_time_s),
+            action,
+        )
         self._params = np.array(
-            [self.kp_n_per_rad, self.ki_n_per_rad_s, self.kd_n_s_per_rad, self.derivative_filter_s,
-             self.output_min_n, self.output_max_n, _AW_CODES[anti_windup], self.tracking_time_s,
-             1.0 if action == "direct" else -1.0]
-        )  # fmt: skip
+            [
+                self.kp_n_per_rad,
+                self.ki_n_per_rad_s,
+                self.kd_n_s_per_rad,
+                self.derivative_filter_s,
+                self.output_min_n,
+                self.output_max_n,
+                _AW_CODES[anti_windup],
+                self.tracking_time_s,
+                1.0 if action == "direct" else -1.0,
+            ]
+        )
         self._state = np.zeros(4)
         self._t_prev: float | None = None
 
@@ -125,11 +145,17 @@ class PID(Controller):
     def from_params(cls, params: RigParams | PidParams) -> PID:
         p = params.controller.pid if isinstance(params, RigParams) else params
         return cls(
-            p.kp_n_per_rad, p.ki_n_per_rad_s, p.kd_n_s_per_rad, p.sample_period_s,
-            derivative_filter_s=p.derivative_filter_s, output_min_n=p.output_min_n,
-            output_max_n=p.output_max_n, anti_windup=p.anti_windup,
-            tracking_time_s=p.tracking_time_s, action=p.action,
-        )  # fmt: skip
+            p.kp_n_per_rad,
+            p.ki_n_per_rad_s,
+            p.kd_n_s_per_rad,
+            p.sample_period_s,
+            derivative_filter_s=p.derivative_filter_s,
+            output_min_n=p.output_min_n,
+            output_max_n=p.output_max_n,
+            anti_windup=p.anti_windup,
+            tracking_time_s=p.tracking_time_s,
+            action=p.action,
+        )
 
     @property
     def integral_n(self) -> float:
@@ -141,7 +167,9 @@ class PID(Controller):
         self._state[:] = 0.0
         self._t_prev = None
 
-    def bumpless_start(self, output: float, measurement: Measurement, reference: ReferenceSample) -> None:
+    def bumpless_start(
+        self, output: float, measurement: Measurement, reference: ReferenceSample
+    ) -> None:
         """Reset so that the next step, at this measurement and reference, outputs ``output``."""
         self.reset()
         sign = self._params[P_SIGN]
@@ -162,7 +190,9 @@ class PID(Controller):
                     f"PID step at t_s = {t_s!r}: time must increase (last step at {self._t_prev!r})"
                 )
         self._t_prev = t_s
-        return float(pid_step(self._params, self._state, reference.angle_rad, measurement.theta_rad, dt))
+        return float(
+            pid_step(self._params, self._state, reference.angle_rad, measurement.theta_rad, dt)
+        )
 
     def kernel_spec(self) -> KernelSpec:
         return KernelSpec(KIND_PID, self._params.copy(), self._state.copy(), np.zeros(1))

@@ -53,7 +53,7 @@ class Braid:
 
     def volume_m3(self, length_m: float | FloatArray) -> float | FloatArray:
         """Enclosed volume V = (b² L − L³) / (4 π n²)."""
-        L = np.asarray(length_m)
+        L = np.asarray(length_m, dtype=np.float64)
         return (self.thread_length_m**2 * L - L**3) / (4.0 * math.pi * self.turns**2)
 
     def volume_per_contraction_m3_per_m(self, length_m: float | FloatArray) -> float | FloatArray:

@@ -71,7 +71,9 @@ class DampingPolynomial(_Params):
         return self
 
     def __call__(self, v_m_per_s: float) -> float:
-        return self.b0_n_s_per_m + v_m_per_s * (self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3)
+        return self.b0_n_s_per_m + v_m_per_s * (
+            self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3
+        )
 
     def coefficients(self) -> tuple[float, float, float]:
         """(b0, b1, b2), ascending powers."""
@@ -221,8 +223,7 @@ class PidParams(_Params):
     def _ordered(self) -> Self:
         if not self.output_min_n < self.output_max_n:
             raise ValueError(
-                f"output_min_n ({self.output_min_n}) must be < output_max_n "
-                f"({self.output_max_n})"
+                f"output_min_n ({self.output_min_n}) must be < output_max_n ({self.output_max_n})"
             )
         return self
 

@@ -18,7 +18,9 @@ __all__ = ["available_presets", "load_preset", "merge_overrides"]
 def available_presets() -> list[str]:
     """Names of the built-in presets."""
     folder = resources.files("hamlab.params") / "presets"
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
+    )
 
 
 def _builtin_dict(name: str) -> dict[str, Any]:
@@ -56,8 +58,8 @@ def load_preset(name_or_path: str | Path = "thesis", **overrides: Any) -> RigPar
     Examples
     --------
     >>> rig = load_preset("thesis")
-    >>> round(rig.joint.inertia_kg_m2, 4)
-    0.0547
+    >>> round(rig.joint.inertia_kg_m2, 5)
+    0.05465
     >>> load_preset("thesis", joint={"load_mass_kg": 2.0}).joint.load_mass_kg
     2.0
     """

@@ -24,14 +24,16 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from hamlab._jit import jit
 from hamlab.params.models import RigParams
 
 FloatArray = npt.NDArray[np.float64]
 
 # Layout of the packed parameter vector.
-I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(13)
+I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(
+    13
+)
 N_PACKED = 13
 _SQRT_HALF = math.sqrt(0.5)
 
@@ -46,18 +48,22 @@ def pack(params: RigParams) -> FloatArray:
             j.inertia_kg_m2,
             j.gravity_torque_n_m,
             j.muscle_moment_arm_m,
-            k[0], k[1], k[2],
-            c[0], c[1], c[2],
+            k[0],
+            k[1],
+            k[2],
+            c[0],
+            c[1],
+            c[2],
             j.angle_min_rad,
             j.angle_max_rad,
             j.stop.stiffness_n_m_per_rad,
             j.stop.damping_n_m_s_per_rad,
         ],
         dtype=np.float64,
-    )  # fmt: skip
+    )
 
 
-@njit(cache=True)
+@jit
 def f2(x1: float, x2: float, p: FloatArray) -> float:
     """f2(x1, x2) of eq. (4.7): the drift of θ̈, without the end stops."""
     s = math.sin(x1)
@@ -69,32 +75,34 @@ def f2(x1: float, x2: float, p: FloatArray) -> float:
     cv = p[I_C0] + v * (p[I_C1] + v * p[I_C2])
     # sin(pi/4 + x1) = (sin x1 + cos x1)/sqrt(2)
     grav = p[I_W] * _SQRT_HALF * (s + c)
-    return -(grav + r * r * cv * x2 * c * c + r * r * k * s * c) / p[I_INERTIA]
+    return float(-(grav + r * r * cv * x2 * c * c + r * r * k * s * c) / p[I_INERTIA])
 
 
-@njit(cache=True)
+@jit
 def g2(x1: float, p: FloatArray) -> float:
     """g2(x1) = −(r/I) cos x1 of eq. (4.8): the input gain of θ̈."""
-    return -p[I_R] * math.cos(x1) / p[I_INERTIA]
+    return float(-p[I_R] * math.cos(x1) / p[I_INERTIA])
 
 
-@njit(cache=True)
+@jit
 def stop_torque_n_m(theta: float, omega: float, p: FloatArray) -> float:
     """Torque of the end stops: one-sided spring-damper, only ever pushing back."""
     if theta > p[I_TMAX]:
-        return min(0.0, -p[I_KSTOP] * (theta - p[I_TMAX]) - p[I_CSTOP] * omega)
+        return float(min(0.0, -p[I_KSTOP] * (theta - p[I_TMAX]) - p[I_CSTOP] * omega))
     if theta < p[I_TMIN]:
-        return max(0.0, -p[I_KSTOP] * (theta - p[I_TMIN]) - p[I_CSTOP] * omega)
+        return float(max(0.0, -p[I_KSTOP] * (theta - p[I_TMIN]) - p[I_CSTOP] * omega))
     return 0.0
 
 
-@njit(cache=True)
+@jit
 def acceleration(theta: float, omega: float, u: float, p: FloatArray) -> float:
     """θ̈ of eq. (3.12) plus the end stops."""
-    return f2(theta, omega, p) + g2(theta, p) * u + stop_torque_n_m(theta, omega, p) / p[I_INERTIA]
+    return float(
+        f2(theta, omega, p) + g2(theta, p) * u + stop_torque_n_m(theta, omega, p) / p[I_INERTIA]
+    )
 
 
-@njit(cache=True)
+@jit
 def rk4_step(theta: float, omega: float, u: float, dt: float, p: FloatArray) -> tuple[float, float]:
     """One classical Runge–Kutta step of length ``dt`` with the input held constant."""
     a1 = acceleration(theta, omega, u, p)

@@ -22,8 +22,9 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit, prange
+from numba import prange
 
+from hamlab._jit import jit, parallel_jit
 from hamlab.control.backstepping import backstepping_law
 from hamlab.control.base import KIND_BACKSTEPPING, KIND_OPEN_LOOP
 from hamlab.control.pid import pid_step
@@ -36,12 +37,22 @@ FloatArray = npt.NDArray[np.float64]
 C_THETA, C_OMEGA, C_THETA_MEAS, C_OMEGA_MEAS, C_U_CMD, C_U_APP, C_CONTACT = range(7)
 N_COLS = 7
 # Entries of the statistics vector (errors are reference − true angle, rad).
-(S_MAX_ERR, S_SUM_SQ, S_COUNT, S_CONTACT_SAMPLES, S_MAX_ABS_U, S_EFFORT, S_DIVERGED,
- S_REF_MIN, S_REF_MAX, S_FINAL_THETA) = range(10)  # fmt: skip
+(
+    S_MAX_ERR,
+    S_SUM_SQ,
+    S_COUNT,
+    S_CONTACT_SAMPLES,
+    S_MAX_ABS_U,
+    S_EFFORT,
+    S_DIVERGED,
+    S_REF_MIN,
+    S_REF_MAX,
+    S_FINAL_THETA,
+) = range(10)
 N_STATS = 10
 
 
-@njit(cache=True)
+@jit
 def run_core(
     theta0: float,
     omega0: float,
@@ -77,7 +88,7 @@ def run_core(
         if have_noise:
             nz = noise[k]
         elif noise_std > 0.0:
-            nz = np.random.normal(0.0, noise_std)
+            nz = np.random.normal(0.0, noise_std)  # noqa: NPY002 (numba: per-thread state)
         else:
             nz = 0.0
         ym, vm = measure(theta, omega, nz, q, qst)
@@ -120,7 +131,7 @@ def run_core(
     return stats
 
 
-@njit(parallel=True, cache=True)
+@parallel_jit
 def run_batch(
     plants: FloatArray,
     theta0: float,
@@ -156,9 +167,28 @@ def run_batch(
         cst = cst0.copy()
         qst = np.zeros(3)
         if noise_std > 0.0:
-            np.random.seed(seeds[b])
+            np.random.seed(seeds[b])  # noqa: NPY002 (numba: per-thread state)
         stats[b, :] = run_core(
-            theta0, omega0, n, n_sub, ts, plants[b], kind, cp, cst, pm, ref, u_open,
-            no_noise, noise_std, q, qst, umin, umax, i_start, False, no_out,
-        )  # fmt: skip
+            theta0,
+            omega0,
+            n,
+            n_sub,
+            ts,
+            plants[b],
+            kind,
+            cp,
+            cst,
+            pm,
+            ref,
+            u_open,
+            no_noise,
+            noise_std,
+            q,
+            qst,
+            umin,
+            umax,
+            i_start,
+            False,
+            no_out,
+        )
     return stats

@@ -52,7 +52,9 @@ def tracking_metrics(
             f"transient_s = {transient_s!r} must lie in [0, {t[-1]:g}) s, the run's duration"
         )
     window = t >= transient_s - 1e-12
-    err = np.asarray(reference_rad, dtype=float)[window] - np.asarray(angle_rad, dtype=float)[window]
+    err = (
+        np.asarray(reference_rad, dtype=float)[window] - np.asarray(angle_rad, dtype=float)[window]
+    )
     if not np.all(np.isfinite(err)):
         max_err = rms = math.inf
     else:

@@ -13,7 +13,9 @@ if TYPE_CHECKING:
     from hamlab.sim.result import SimulationResult
 
 
-def plot_result(result: SimulationResult, *, path: str | Path | None = None, title: str | None = None) -> Figure:
+def plot_result(
+    result: SimulationResult, *, path: str | Path | None = None, title: str | None = None
+) -> Figure:
     """Three stacked panels: angle and reference, error (with the metrics window), input."""
     from matplotlib.figure import Figure
 
@@ -22,7 +24,9 @@ def plot_result(result: SimulationResult, *, path: str | Path | None = None, tit
     t = result.time_s
     m = result.metrics
     ax_angle.plot(t, np.degrees(result.reference_rad), color="#1f77b4", lw=1.6, label="reference")
-    ax_angle.plot(t, np.degrees(result.theta_rad), color="#d62728", lw=1.2, ls="--", label="joint angle")
+    ax_angle.plot(
+        t, np.degrees(result.theta_rad), color="#d62728", lw=1.2, ls="--", label="joint angle"
+    )
     ax_angle.set_ylabel("angle θ (°)")
     ax_angle.legend(loc="upper right", fontsize=8, frameon=False)
     ax_angle.grid(alpha=0.3)
@@ -33,12 +37,17 @@ def plot_result(result: SimulationResult, *, path: str | Path | None = None, tit
     ax_err.set_ylabel("error (°)")
     ax_err.legend(loc="upper right", fontsize=8, frameon=False)
     ax_err.grid(alpha=0.3)
+    label = f"max {m.max_error_deg:.3g}°   RMS {m.rms_error_deg:.3g}°"
+    if m.max_error_pct_of_range is not None:
+        label += f"   {m.max_error_pct_of_range:.3g} % of range"
     ax_err.text(
-        0.01, 0.95,
-        f"max {m.max_error_deg:.3g}°   RMS {m.rms_error_deg:.3g}°"
-        + (f"   {m.max_error_pct_of_range:.3g} % of range" if m.max_error_pct_of_range is not None else ""),
-        transform=ax_err.transAxes, va="top", fontsize=8,
-    )  # fmt: skip
+        0.01,
+        0.95,
+        label,
+        transform=ax_err.transAxes,
+        va="top",
+        fontsize=8,
+    )
 
     ax_u.step(t[:-1], result.u_applied_n[:-1], where="post", color="#9467bd", lw=1.0)
     ax_u.set_ylabel("input U (N)")
@@ -47,7 +56,10 @@ def plot_result(result: SimulationResult, *, path: str | Path | None = None, tit
     ax_u.set_xlim(t[0], t[-1])
     if title is None:
         info = result.info
-        title = f"{info.get('controller', '')} on the {info.get('plant', '')} plant: {info.get('reference', '')}"
+        title = (
+            f"{info.get('controller', '')} on the {info.get('plant', '')} plant: "
+            f"{info.get('reference', '')}"
+        )
     fig.suptitle(title, fontsize=10)
     if path is not None:
         p = Path(path)

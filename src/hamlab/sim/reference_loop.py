@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from hamlab._jit import python_version
 from hamlab.control.base import Controller, Measurement, ReferenceSample
 from hamlab.params.models import SensorParams
 from hamlab.plant import thesis
@@ -41,9 +42,14 @@ def simulate_python(
     from scipy.integrate import solve_ivp
 
     setup = prepare(
-        plant, controller, reference, duration_s=duration_s, sensor=sensor,
-        initial_state=initial_state, transient_s=transient_s,
-    )  # fmt: skip
+        plant,
+        controller,
+        reference,
+        duration_s=duration_s,
+        sensor=sensor,
+        initial_state=initial_state,
+        transient_s=transient_s,
+    )
     _start_controller(controller, plant, setup, hold_start, seed)
     sens = Sensor(setup.sensor, setup.sample_period_s)
     sens.reset(seed=seed)
@@ -54,7 +60,7 @@ def simulate_python(
     x = setup.x0.copy()
     ts = setup.sample_period_s
     h = ts / setup.n_sub
-    accel = thesis.acceleration.py_func
+    accel = python_version(thesis.acceleration)
     for k in range(setup.n + 1):
         t = setup.time_s[k]
         ym, vm = sens.read(float(x[0]), float(x[1]), float(noise[k]))
@@ -78,7 +84,11 @@ def simulate_python(
         else:
             sol = solve_ivp(
                 lambda _t, s, _u=ua: [s[1], accel(s[0], s[1], _u, p)],
-                (t, t + ts), x, method="DOP853", rtol=rtol, atol=rtol * 1e-2,
-            )  # fmt: skip
+                (t, t + ts),
+                x,
+                method="DOP853",
+                rtol=rtol,
+                atol=rtol * 1e-2,
+            )
             x = sol.y[:, -1]
     return make_result(out, setup, plant, controller, reference, seed)

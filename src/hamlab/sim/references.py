@@ -117,9 +117,13 @@ class CsvReference(Reference):
     """A recorded reference from a CSV file (see the module docstring for the method)."""
 
     def __init__(
-        self, time_s: npt.ArrayLike, angle_rad: npt.ArrayLike, *, smoothing: float | None = None,
+        self,
+        time_s: npt.ArrayLike,
+        angle_rad: npt.ArrayLike,
+        *,
+        smoothing: float | None = None,
         source: str = "reference",
-    ) -> None:  # fmt: skip
+    ) -> None:
         from scipy.interpolate import CubicSpline, make_smoothing_spline
 
         t = np.asarray(time_s, dtype=float)

@@ -48,11 +48,15 @@ class SimulationResult:
 
     @property
     def metrics(self) -> TrackingMetrics:
-        """Tracking metrics over the window after ``transient_s`` (see :mod:`hamlab.sim.metrics`)."""
+        """Tracking metrics after ``transient_s`` (see :mod:`hamlab.sim.metrics`)."""
         return tracking_metrics(
-            self.time_s, self.reference_rad, self.theta_rad, transient_s=self.transient_s,
-            input_n=self.u_applied_n, stop_contact=self.stop_contact,
-        )  # fmt: skip
+            self.time_s,
+            self.reference_rad,
+            self.theta_rad,
+            transient_s=self.transient_s,
+            input_n=self.u_applied_n,
+            stop_contact=self.stop_contact,
+        )
 
     @property
     def error_rad(self) -> FloatArray:

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from hamlab._jit import jit
 from hamlab.params.models import SensorParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -31,8 +31,10 @@ def pack_sensor(params: SensorParams, sample_period_s: float) -> FloatArray:
     return np.array([params.resolution_rad, params.travel_rad / 2.0, mode, alpha, sample_period_s])
 
 
-@njit(cache=True)
-def measure(theta: float, omega: float, noise: float, q: FloatArray, st: FloatArray) -> tuple[float, float]:
+@jit
+def measure(
+    theta: float, omega: float, noise: float, q: FloatArray, st: FloatArray
+) -> tuple[float, float]:
     """One reading (θ_meas, ω_meas); updates the sensor state ``st`` in place."""
     y = theta + noise
     half = q[Q_HALF_TRAVEL]
@@ -76,8 +78,14 @@ class Sensor:
         self._state[:] = 0.0
         self._rng = np.random.default_rng(seed)
 
-    def read(self, theta_rad: float, omega_rad_per_s: float, noise_rad: float | None = None) -> tuple[float, float]:
+    def read(
+        self, theta_rad: float, omega_rad_per_s: float, noise_rad: float | None = None
+    ) -> tuple[float, float]:
         if noise_rad is None:
-            noise_rad = float(self._rng.normal(0.0, self.params.noise_std_rad)) if self.params.noise_std_rad else 0.0
+            noise_rad = (
+                float(self._rng.normal(0.0, self.params.noise_std_rad))
+                if self.params.noise_std_rad
+                else 0.0
+            )
         y, v = measure(theta_rad, omega_rad_per_s, noise_rad, self.packed, self._state)
         return float(y), float(v)

@@ -80,7 +80,8 @@ def prepare(
         x0 = np.asarray(initial_state, dtype=float).reshape(-1)
         if x0.shape != (2,) or not np.all(np.isfinite(x0)):
             raise ConfigError(
-                f"initial_state = {initial_state!r} is invalid: expected (theta_rad, omega_rad_per_s)"
+                f"initial_state = {initial_state!r} is invalid: "
+                "expected finite (theta_rad, omega_rad_per_s)"
             )
     u_open = controller.command_at(t) if isinstance(controller, OpenLoop) else np.zeros(0)
     tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
@@ -89,20 +90,30 @@ def prepare(
             f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration"
         )
     return LoopSetup(
-        n=n, n_sub=n_sub, sample_period_s=ts, time_s=t, ref=ref, u_open=u_open, x0=x0,
-        sensor=sensor if sensor is not None else plant.params.sensor, transient_s=tr,
+        n=n,
+        n_sub=n_sub,
+        sample_period_s=ts,
+        time_s=t,
+        ref=ref,
+        u_open=u_open,
+        x0=x0,
+        sensor=sensor if sensor is not None else plant.params.sensor,
+        transient_s=tr,
         i_start=int(np.searchsorted(t, tr - 1e-12)),
-    )  # fmt: skip
+    )
 
 
-def _start_controller(controller: Controller, plant: ThesisPlant, setup: LoopSetup, hold_start: bool, seed: int | None) -> None:
+def _start_controller(
+    controller: Controller, plant: ThesisPlant, setup: LoopSetup, hold_start: bool, seed: int | None
+) -> None:
     controller.reset(seed=seed)
     if hold_start:
         th0 = float(setup.x0[0])
         controller.bumpless_start(
-            plant.equilibrium_input_n(th0), Measurement(th0, float(setup.x0[1])),
+            plant.equilibrium_input_n(th0),
+            Measurement(th0, float(setup.x0[1])),
             ReferenceSample(*setup.ref[0]),
-        )  # fmt: skip
+        )
 
 
 def simulate(
@@ -150,9 +161,14 @@ def simulate(
     True
     """
     setup = prepare(
-        plant, controller, reference, duration_s=duration_s, sensor=sensor,
-        initial_state=initial_state, transient_s=transient_s,
-    )  # fmt: skip
+        plant,
+        controller,
+        reference,
+        duration_s=duration_s,
+        sensor=sensor,
+        initial_state=initial_state,
+        transient_s=transient_s,
+    )
     _start_controller(controller, plant, setup, hold_start, seed)
     spec = controller.kernel_spec()
     sp = setup.sensor
@@ -160,18 +176,39 @@ def simulate(
     out = np.empty((setup.n + 1, kernel.N_COLS))
     lo, hi = plant.input_limits_n
     kernel.run_core(
-        float(setup.x0[0]), float(setup.x0[1]), setup.n, setup.n_sub, setup.sample_period_s,
-        plant.packed, spec.kind, spec.params, spec.state.copy(), spec.model, setup.ref,
-        setup.u_open, noise, 0.0, pack_sensor(sp, setup.sample_period_s), np.zeros(3), lo, hi,
-        setup.i_start, True, out,
-    )  # fmt: skip
+        float(setup.x0[0]),
+        float(setup.x0[1]),
+        setup.n,
+        setup.n_sub,
+        setup.sample_period_s,
+        plant.packed,
+        spec.kind,
+        spec.params,
+        spec.state.copy(),
+        spec.model,
+        setup.ref,
+        setup.u_open,
+        noise,
+        0.0,
+        pack_sensor(sp, setup.sample_period_s),
+        np.zeros(3),
+        lo,
+        hi,
+        setup.i_start,
+        True,
+        out,
+    )
     return make_result(out, setup, plant, controller, reference, seed)
 
 
 def make_result(
-    out: FloatArray, setup: LoopSetup, plant: ThesisPlant, controller: Controller,
-    reference: Reference, seed: int | None,
-) -> SimulationResult:  # fmt: skip
+    out: FloatArray,
+    setup: LoopSetup,
+    plant: ThesisPlant,
+    controller: Controller,
+    reference: Reference,
+    seed: int | None,
+) -> SimulationResult:
     """Wrap a recorded trajectory (columns of :mod:`hamlab.sim.kernel`) as a result."""
     info: dict[str, Any] = {
         "plant": plant.kind,
@@ -256,7 +293,9 @@ def thesis_variants(
     out = np.tile(base, (n, 1))
     m_l = j.load_mass_kg * scales["load_mass_scale"]
     L = j.load_distance_m
-    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
+    out[:, thesis.I_INERTIA] = (
+        j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
+    )
     out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
     out[:, thesis.I_K0] *= scales["k0_scale"]
     out[:, thesis.I_K1] *= scales["k1_scale"]
@@ -294,28 +333,51 @@ def simulate_batch(
     if P.ndim != 2 or P.shape[1] != thesis.N_PACKED:
         raise ConfigError(f"variants must have shape (n, {thesis.N_PACKED}), got {P.shape}")
     setup = prepare(
-        plant, controller, reference, duration_s=duration_s, sensor=sensor,
-        initial_state=initial_state, transient_s=transient_s,
-    )  # fmt: skip
+        plant,
+        controller,
+        reference,
+        duration_s=duration_s,
+        sensor=sensor,
+        initial_state=initial_state,
+        transient_s=transient_s,
+    )
     _start_controller(controller, plant, setup, hold_start, seed)
     spec = controller.kernel_spec()
     if spec.kind == KIND_OPEN_LOOP and setup.u_open.size == 0:
         raise ConfigError("open-loop batch runs need an OpenLoop controller")
     sp = setup.sensor
     q = pack_sensor(sp, setup.sample_period_s)
-    seeds = np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
+    seeds = (
+        np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
+    )
     lo, hi = plant.input_limits_n
     stats = np.empty((P.shape[0], kernel.N_STATS))
     show = sys.stderr.isatty() if progress is None else progress
-    with tqdm(total=P.shape[0], desc="simulating variants", unit="run", disable=not show,
-              file=sys.stderr) as bar:  # fmt: skip
+    with tqdm(
+        total=P.shape[0], desc="simulating variants", unit="run", disable=not show, file=sys.stderr
+    ) as bar:
         for start in range(0, P.shape[0], chunk_size):
             stop = min(start + chunk_size, P.shape[0])
             stats[start:stop] = kernel.run_batch(
-                P[start:stop], float(setup.x0[0]), float(setup.x0[1]), setup.n, setup.n_sub,
-                setup.sample_period_s, spec.kind, spec.params, spec.state, spec.model, setup.ref,
-                setup.u_open, sp.noise_std_rad, seeds[start:stop], q, lo, hi, setup.i_start,
-            )  # fmt: skip
+                P[start:stop],
+                float(setup.x0[0]),
+                float(setup.x0[1]),
+                setup.n,
+                setup.n_sub,
+                setup.sample_period_s,
+                spec.kind,
+                spec.params,
+                spec.state,
+                spec.model,
+                setup.ref,
+                setup.u_open,
+                sp.noise_std_rad,
+                seeds[start:stop],
+                q,
+                lo,
+                hi,
+                setup.i_start,
+            )
             bar.update(stop - start)
     count = np.maximum(stats[:, kernel.S_COUNT], 1.0)
     diverged = stats[:, kernel.S_DIVERGED] > 0
