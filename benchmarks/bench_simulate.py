@@ -1,0 +1,225 @@
+"""Speed of one closed-loop simulation, against python-control and SciPy, and of a batch.
+
+The case (issue 2): 20 s of the thesis model under the thesis backstepping law (N = 10),
+±20° sine at 0.1 Hz, 1 ms zero-order hold. Everything runs in this one process, so the
+ratios compare like with like on this machine.
+
+* hamlab: :func:`hamlab.sim.simulate`, 1 ms ZOH, fixed-step RK4 at 1 ms, everything
+  included (reference sampling, result object).
+* python-control: the same plant and law as one closed-loop ``nlsys``, solved by
+  ``input_output_response`` on the 1 ms grid. python-control cannot interconnect a
+  sampled controller with a continuous plant, so here the law acts continuously (the
+  limit of the ZOH as T → 0); the difference from hamlab's 1 ms run is reported.
+* SciPy: ``solve_ivp`` (RK45, rtol 1e-6) on the same continuous closed loop.
+* batch: 10,000 plant variants (load mass and each K coefficient scaled ±30 %, seeded)
+  simulated on all cores with :func:`hamlab.sim.simulate_batch`.
+* compile: the first call in a fresh process with an empty numba cache (cold), and with
+  the cache that run left behind (cached).
+
+Usage: ``python benchmarks/bench_simulate.py [--json] [--repeats N] [--variants N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from hamlab import load_preset
+from hamlab.control import Backstepping, backstepping_law
+from hamlab.plant import ThesisPlant, thesis
+from hamlab.sim import Sine, simulate, simulate_batch, thesis_variants
+
+DURATION_S = 20.0
+SINE = Sine(0.1, np.deg2rad(20.0))
+
+
+def _median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
+    out = fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def _closed_loop_rhs(plant: ThesisPlant, ctrl: Backstepping) -> Callable[..., np.ndarray]:
+    lo, hi = plant.input_limits_n
+    pm, p, gain = ctrl.kernel_spec().model, plant.packed, ctrl.gain
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        r, rd, rdd = (v[()] for v in SINE.evaluate(t))
+        u = min(max(backstepping_law(x[0], x[1], r, rd, rdd, gain, pm), lo), hi)
+        return np.array([x[1], thesis.acceleration(x[0], x[1], u, p)])
+
+    return rhs
+
+
+def bench_python_control(
+    plant: ThesisPlant, ctrl: Backstepping, repeats: int
+) -> tuple[float, np.ndarray]:
+    import control as ct
+
+    rhs = _closed_loop_rhs(plant, ctrl)
+    sys_cl = ct.nlsys(
+        lambda t, x, u, params: rhs(t, x),
+        lambda t, x, u, params: x[:1],
+        inputs=0,
+        outputs=1,
+        states=2,
+        name="closed_loop",
+    )
+    t = np.arange(0.0, DURATION_S + 5e-4, 1e-3)
+
+    def run() -> np.ndarray:
+        return np.asarray(ct.input_output_response(sys_cl, t, 0, X0=[0.0, 0.0]).outputs)
+
+    return _median_time(run, repeats)
+
+
+def bench_scipy(plant: ThesisPlant, ctrl: Backstepping, repeats: int) -> tuple[float, np.ndarray]:
+    from scipy.integrate import solve_ivp
+
+    rhs = _closed_loop_rhs(plant, ctrl)
+    t = np.arange(0.0, DURATION_S + 5e-4, 1e-3)
+
+    def run() -> np.ndarray:
+        return solve_ivp(rhs, (0.0, t[-1]), [0.0, 0.0], t_eval=t, rtol=1e-6, atol=1e-9).y[0]
+
+    return _median_time(run, repeats)
+
+
+_COMPILE_SNIPPET = """
+import json, time
+t0 = time.perf_counter()
+import numpy as np
+from hamlab import load_preset
+from hamlab.control import Backstepping
+from hamlab.plant import ThesisPlant
+from hamlab.sim import Sine, simulate
+rig = load_preset("thesis")
+t1 = time.perf_counter()
+ctrl = Backstepping.from_params(rig)
+simulate(ThesisPlant(rig), ctrl, Sine(0.1, np.deg2rad(20.0)), duration_s=20.0)
+t2 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_call_s": t2 - t1}))
+"""
+
+
+def bench_compile() -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = []
+        for _ in range(2):
+            out = subprocess.run(
+                [sys.executable, "-c", _COMPILE_SNIPPET],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    return {
+        "compile_cold_s": runs[0]["first_call_s"],
+        "compile_cached_s": runs[1]["first_call_s"],
+        "import_s": runs[1]["import_s"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--repeats", type=int, default=20, help="timed repeats of the single run")
+    ap.add_argument("--baseline-repeats", type=int, default=3, help="repeats of the baselines")
+    ap.add_argument("--variants", type=int, default=10_000, help="plant variants in the batch")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compile-cost runs")
+    args = ap.parse_args()
+
+    import numba
+
+    rig = load_preset("thesis")
+    plant = ThesisPlant(rig)
+    ctrl = Backstepping.from_params(rig)
+
+    hamlab_s, res = _median_time(
+        lambda: simulate(plant, ctrl, SINE, duration_s=DURATION_S), args.repeats
+    )
+    pc_s, pc_theta = bench_python_control(plant, ctrl, args.baseline_repeats)
+    sp_s, sp_theta = bench_scipy(plant, ctrl, args.baseline_repeats)
+
+    ideal = load_preset("thesis", sensor={"bits": 32, "velocity": "true"})
+    res_ideal = simulate(ThesisPlant(ideal), ctrl, SINE, duration_s=DURATION_S)
+
+    variants, _ = thesis_variants(rig, args.variants, seed=0)
+    simulate_batch(plant, ctrl, SINE, variants[:4], duration_s=DURATION_S, progress=False)
+    t0 = time.perf_counter()
+    batch = simulate_batch(
+        plant, ctrl, SINE, variants, duration_s=DURATION_S, progress=not args.json
+    )
+    batch_s = time.perf_counter() - t0
+
+    out: dict[str, Any] = {
+        "case": "thesis model, backstepping N=10, ±20° sine 0.1 Hz, 20 s, 1 ms ZOH",
+        "hamlab_s": hamlab_s,
+        "python_control_s": pc_s,
+        "scipy_s": sp_s,
+        "python_control_over_hamlab": pc_s / hamlab_s,
+        "scipy_over_hamlab": sp_s / hamlab_s,
+        "batch10k_s": batch_s * 10_000 / args.variants,
+        "batch_variants": args.variants,
+        "batch_per_run_ms": 1e3 * batch_s / args.variants,
+        "batch_threads": numba.get_num_threads(),
+        "batch_speedup_over_serial_single": hamlab_s * args.variants / batch_s,
+        "batch_max_error_deg_quantiles": {
+            q: float(np.quantile(batch.max_error_deg, float(q))) for q in ("0.05", "0.5", "0.95")
+        },
+        "max_abs_diff_vs_python_control_deg": float(
+            np.degrees(np.max(np.abs(res.theta_rad - pc_theta[0])))
+        ),
+        "max_abs_diff_vs_scipy_deg": float(np.degrees(np.max(np.abs(res.theta_rad - sp_theta)))),
+        "max_abs_diff_ideal_sensor_vs_scipy_deg": float(
+            np.degrees(np.max(np.abs(res_ideal.theta_rad - sp_theta)))
+        ),
+        "hamlab_max_error_deg": res.metrics.max_error_deg,
+    }
+    if not args.no_compile:
+        out.update(bench_compile())
+    if args.json:
+        print(json.dumps(out))
+        return
+    print(out["case"])
+    print(f"  hamlab          {1e3 * hamlab_s:9.2f} ms   (median of {args.repeats})")
+    print(
+        f"  python-control  {1e3 * pc_s:9.2f} ms   x{out['python_control_over_hamlab']:.0f} hamlab"
+    )
+    print(f"  scipy solve_ivp {1e3 * sp_s:9.2f} ms   x{out['scipy_over_hamlab']:.0f} hamlab")
+    print(
+        f"  batch of {args.variants}: {batch_s:.2f} s on {out['batch_threads']} threads "
+        f"({out['batch_per_run_ms']:.2f} ms/run, x{out['batch_speedup_over_serial_single']:.2f} "
+        "over single runs in series)"
+    )
+    print(
+        "  agreement with the continuous law (max |Δθ|): python-control "
+        f"{out['max_abs_diff_vs_python_control_deg']:.3g}°, scipy "
+        f"{out['max_abs_diff_vs_scipy_deg']:.3g}°; with an ideal sensor "
+        f"{out['max_abs_diff_ideal_sensor_vs_scipy_deg']:.3g}° (the 1 ms ZOH alone)"
+    )
+    if "compile_cold_s" in out:
+        print(
+            f"  compile: cold {out['compile_cold_s']:.2f} s, "
+            f"cached {out['compile_cached_s']:.3f} s (import {out['import_s']:.2f} s)"
+        )
+
+
+if __name__ == "__main__":
+    main()
