@@ -106,9 +106,9 @@ def test_tracking_error_falls_to_the_zoh_floor_and_pid_is_worse(ideal_rig: RigPa
 
 def _pid(**kw: object) -> PID:
     args: dict = {
-        "kp_n_per_rad": 0.0,
-        "ki_n_per_rad_s": 0.0,
-        "kd_n_s_per_rad": 0.0,
+        "kp": 0.0,
+        "ki": 0.0,
+        "kd": 0.0,
         "sample_period_s": 0.01,
     }
     args.update(kw)
@@ -116,19 +116,19 @@ def _pid(**kw: object) -> PID:
 
 
 def test_pid_terms() -> None:
-    p = _pid(kp_n_per_rad=100.0, ki_n_per_rad_s=50.0)
+    p = _pid(kp=100.0, ki=50.0)
     outs = [p.step(0.01 * k, Measurement(0.0, 0.0), ReferenceSample(0.1)) for k in range(3)]
     # P = 10, integral grows by ki T e = 0.05 per sample after each output
     assert outs == pytest.approx([10.0, 10.05, 10.10])
     p.reset()
     assert p.step(0.0, Measurement(0.0, 0.0), ReferenceSample(0.1)) == pytest.approx(10.0)
-    rev = _pid(kp_n_per_rad=100.0, action="reverse")
+    rev = _pid(kp=100.0, action="reverse")
     assert rev.step(0.0, Measurement(0.0, 0.0), ReferenceSample(0.1)) == pytest.approx(-10.0)
 
 
 def test_pid_derivative_is_filtered_and_on_measurement() -> None:
     kd, tf, ts = 2.0, 0.05, 0.001
-    p = _pid(kd_n_s_per_rad=kd, derivative_filter_s=tf, sample_period_s=ts)
+    p = _pid(kd=kd, derivative_filter_s=tf, sample_period_s=ts)
     # A reference step gives no derivative kick.
     assert p.step(0.0, Measurement(0.0, 0.0), ReferenceSample(1.0)) == 0.0
     # A measurement ramp of slope 3 rad/s: the filtered derivative settles at −kd·3.
@@ -144,10 +144,10 @@ def test_pid_derivative_is_filtered_and_on_measurement() -> None:
 def test_pid_anti_windup_recovers_faster_than_none(mode: str) -> None:
     def run(aw: str) -> int:
         p = _pid(
-            kp_n_per_rad=1.0,
-            ki_n_per_rad_s=10.0,
-            output_min_n=-1.0,
-            output_max_n=1.0,
+            kp=1.0,
+            ki=10.0,
+            output_min=-1.0,
+            output_max=1.0,
             anti_windup=aw,
             tracking_time_s=0.05,
         )
@@ -162,21 +162,21 @@ def test_pid_anti_windup_recovers_faster_than_none(mode: str) -> None:
 
 
 def test_pid_bumpless_start_and_time_injection() -> None:
-    p = _pid(kp_n_per_rad=100.0, ki_n_per_rad_s=10.0)
+    p = _pid(kp=100.0, ki=10.0)
     p.bumpless_start(-146.0, Measurement(0.1, 0.0), ReferenceSample(0.2))
     assert p.step(0.0, Measurement(0.1, 0.0), ReferenceSample(0.2)) == pytest.approx(-146.0)
     with pytest.raises(ConfigError, match="time must increase"):
         p.step(0.0, Measurement(0.1, 0.0), ReferenceSample(0.2))
     # The integrator uses the injected time step, not the nominal period.
-    q = _pid(ki_n_per_rad_s=1.0)
+    q = _pid(ki=1.0)
     q.step(0.0, Measurement(0.0, 0.0), ReferenceSample(1.0))
     assert q.step(0.5, Measurement(0.0, 0.0), ReferenceSample(1.0)) == pytest.approx(0.01)
     assert q.step(1.5, Measurement(0.0, 0.0), ReferenceSample(1.0)) == pytest.approx(0.51)
 
 
 def test_pid_rejects_bad_settings() -> None:
-    with pytest.raises(ConfigError, match="kp_n_per_rad"):
-        _pid(kp_n_per_rad=-1.0)
+    with pytest.raises(ConfigError, match="kp"):
+        _pid(kp=-1.0)
     with pytest.raises(ConfigError, match="anti_windup"):
         _pid(anti_windup="magic")
     with pytest.raises(ConfigError, match="sample_period_s"):

@@ -67,7 +67,7 @@ class PID(Controller):
     Examples
     --------
     >>> from hamlab.control import PID, Measurement, ReferenceSample
-    >>> pid = PID(kp_n_per_rad=100.0, ki_n_per_rad_s=0.0, kd_n_s_per_rad=0.0,
+    >>> pid = PID(kp=100.0, ki=0.0, kd=0.0,
     ...           sample_period_s=0.01)
     >>> pid.step(0.0, Measurement(0.0, 0.0), ReferenceSample(0.1))
     10.0
@@ -77,24 +77,20 @@ class PID(Controller):
 
     def __init__(
         self,
-        kp_n_per_rad: float,
-        ki_n_per_rad_s: float,
-        kd_n_s_per_rad: float,
+        kp: float,
+        ki: float,
+        kd: float,
         sample_period_s: float,
         *,
         derivative_filter_s: float = 0.01,
-        output_min_n: float = -np.inf,
-        output_max_n: float = np.inf,
+        output_min: float = -np.inf,
+        output_max: float = np.inf,
         anti_windup: str = "clamp",
         tracking_time_s: float = 0.1,
         action: str = "direct",
     ) -> None:
         super().__init__(sample_period_s)
-        for field, value in (
-            ("kp_n_per_rad", kp_n_per_rad),
-            ("ki_n_per_rad_s", ki_n_per_rad_s),
-            ("kd_n_s_per_rad", kd_n_s_per_rad),
-        ):
+        for field, value in (("kp", kp), ("ki", ki), ("kd", kd)):
             if not (np.isfinite(value) and value >= 0):
                 raise ConfigError(
                     f"PID {field} = {value!r} is invalid: expected a finite number >= 0"
@@ -103,23 +99,21 @@ class PID(Controller):
             raise ConfigError(f"PID derivative_filter_s = {derivative_filter_s!r} must be > 0")
         if not tracking_time_s > 0:
             raise ConfigError(f"PID tracking_time_s = {tracking_time_s!r} must be > 0")
-        if not output_min_n < output_max_n:
-            raise ConfigError(
-                f"PID output_min_n ({output_min_n}) must be < output_max_n ({output_max_n})"
-            )
+        if not output_min < output_max:
+            raise ConfigError(f"PID output_min ({output_min}) must be < output_max ({output_max})")
         if anti_windup not in _AW_CODES:
             raise ConfigError(
                 f"PID anti_windup = {anti_windup!r}: expected one of {', '.join(_AW_CODES)}"
             )
         if action not in ("direct", "reverse"):
             raise ConfigError(f"PID action = {action!r}: expected 'direct' or 'reverse'")
-        self.kp_n_per_rad, self.ki_n_per_rad_s, self.kd_n_s_per_rad = (
-            float(kp_n_per_rad),
-            float(ki_n_per_rad_s),
-            float(kd_n_s_per_rad),
+        self.kp, self.ki, self.kd = (
+            float(kp),
+            float(ki),
+            float(kd),
         )
         self.derivative_filter_s = float(derivative_filter_s)
-        self.output_min_n, self.output_max_n = float(output_min_n), float(output_max_n)
+        self.output_min, self.output_max = float(output_min), float(output_max)
         self.anti_windup, self.tracking_time_s, self.action = (
             anti_windup,
             float(tracking_time_s),
@@ -127,12 +121,12 @@ class PID(Controller):
         )
         self._params = np.array(
             [
-                self.kp_n_per_rad,
-                self.ki_n_per_rad_s,
-                self.kd_n_s_per_rad,
+                self.kp,
+                self.ki,
+                self.kd,
                 self.derivative_filter_s,
-                self.output_min_n,
-                self.output_max_n,
+                self.output_min,
+                self.output_max,
                 _AW_CODES[anti_windup],
                 self.tracking_time_s,
                 1.0 if action == "direct" else -1.0,
@@ -150,8 +144,8 @@ class PID(Controller):
             p.kd_n_s_per_rad,
             p.sample_period_s,
             derivative_filter_s=p.derivative_filter_s,
-            output_min_n=p.output_min_n,
-            output_max_n=p.output_max_n,
+            output_min=p.output_min_n,
+            output_max=p.output_max_n,
             anti_windup=p.anti_windup,
             tracking_time_s=p.tracking_time_s,
             action=p.action,
@@ -173,7 +167,7 @@ class PID(Controller):
         """Reset so that the next step, at this measurement and reference, outputs ``output``."""
         self.reset()
         sign = self._params[P_SIGN]
-        self._state[S_INT] = float(output) - self.kp_n_per_rad * sign * (
+        self._state[S_INT] = float(output) - self.kp * sign * (
             reference.angle_rad - measurement.theta_rad
         )
         self._state[S_YPREV] = measurement.theta_rad
