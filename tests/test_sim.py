@@ -210,9 +210,13 @@ def test_result_tables_and_plot(tmp_path: Path, rig: RigParams) -> None:
     res = simulate(ThesisPlant(rig), Backstepping.from_params(rig), SINE, duration_s=6.0)
     df = res.to_pandas()
     assert len(df) == 6001
-    assert {"time_s", "theta_rad", "theta_deg", "u_applied_n", "reference_rate_rad_per_s"} <= set(
-        df.columns
-    )
+    assert {
+        "time_s",
+        "theta_rad",
+        "theta_deg",
+        "input_applied_n",
+        "reference_rate_rad_per_s",
+    } <= set(df.columns)
     path = res.to_csv(tmp_path / "run.csv")
     back = pd.read_csv(path, comment="#")
     np.testing.assert_allclose(back["theta_rad"], res.theta_rad, rtol=1e-9)

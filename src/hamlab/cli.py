@@ -266,7 +266,7 @@ def track(
     click.echo(f"  RMS error          {m.rms_error_deg:.4g}°")
     pct = "n/a" if m.max_error_pct_of_range is None else f"{m.max_error_pct_of_range:.4g} %"
     click.echo(f"  max error / range  {pct} of {m.reference_range_deg:.4g}°")
-    click.echo(f"  max |U|            {m.max_abs_input_n:.4g} N")
+    click.echo(f"  max |input|        {m.max_abs_input:.4g} {result.input_unit}")
     if m.stop_contact_s > 0:
         click.echo(f"  at the end stops   {m.stop_contact_s:.4g} s")
     if out is not None:

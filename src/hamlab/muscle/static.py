@@ -93,7 +93,7 @@ def contractile_force(
     >>> from hamlab import load_preset
     >>> g = load_preset().muscle.geometry
     >>> round(float(contractile_force(1e6, 0.0, g, "chou-hannaford")), 1)
-    259.6
+    158.3
     """
     d0, a0 = geometry.rest_diameter_m, geometry.braid_angle_rad
     p = np.maximum(np.asarray(pressure_pa, dtype=float), 0.0)

@@ -12,21 +12,11 @@ import math
 from typing import Literal, Self
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from hamlab.errors import ConfigError
-
-_CONFIG = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)
-
-
-class _Params(BaseModel):
-    model_config = _CONFIG
-
-    def replace(self, **changes: object) -> Self:
-        """A validated copy with some fields changed (the object itself is frozen)."""
-        data = self.model_dump()
-        data.update(changes)
-        return type(self).model_validate(data)
+from hamlab.params.base import _Params
+from hamlab.params.twin import TwinParams
 
 
 class StiffnessPolynomial(_Params):
@@ -255,6 +245,7 @@ class RigParams(_Params):
     sensor: SensorParams
     controller: ControllerParams
     simulation: SimulationParams
+    twin: TwinParams
 
     @model_validator(mode="after")
     def _physical(self) -> Self:
@@ -272,6 +263,27 @@ class RigParams(_Params):
                     f"muscle.{name}: K(x) must be > 0 over the workspace "
                     f"x in [{x_lo:.4g}, {x_hi:.4g}] m, but its minimum there is {worst:.4g} N/m"
                 )
+        # The twin: pistons must not bottom out within the actuator's stroke, and the
+        # muscles must stay between rest length and their maximum contraction.
+        tw = self.twin
+        piston_travel = tw.rocker.ratio * tw.actuator.stroke_m
+        if piston_travel > tw.cylinder.stroke_m * (1 + 1e-9):
+            raise ValueError(
+                f"twin.rocker: the actuator's stroke ({tw.actuator.stroke_m} m) moves the pistons "
+                f"{piston_travel:.4g} m, more than twin.cylinder.stroke_m = {tw.cylinder.stroke_m}"
+            )
+        g = self.muscle.geometry
+        eps_max = 1.0 - 1.0 / (math.sqrt(3.0) * math.cos(g.braid_angle_rad))
+        swing = r * max(
+            abs(math.sin(self.joint.angle_min_rad)), abs(math.sin(self.joint.angle_max_rad))
+        )
+        if tw.mid_contraction + swing / g.rest_length_m >= eps_max:
+            raise ValueError(
+                f"twin.mid_contraction = {tw.mid_contraction}: at the joint limits the biceps "
+                f"would contract by {tw.mid_contraction + swing / g.rest_length_m:.3f}, past "
+                f"its maximum contraction {eps_max:.3f} (braid angle "
+                f"{math.degrees(g.braid_angle_rad):.1f} deg)"
+            )
         # The end stop must be resolvable by the fixed plant step (RK4 is stable for
         # |lambda dt| < 2.8; we keep a wide margin for accuracy).
         omega_stop = math.sqrt(self.joint.stop.stiffness_n_m_per_rad / self.joint.inertia_kg_m2)

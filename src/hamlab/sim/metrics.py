@@ -29,7 +29,7 @@ class TrackingMetrics:
     reference_range_deg: float
     window_start_s: float
     window_end_s: float
-    max_abs_input_n: float
+    max_abs_input: float
     stop_contact_s: float
 
     def to_dict(self) -> dict[str, float | None]:
@@ -73,6 +73,6 @@ def tracking_metrics(
         reference_range_deg=rng,
         window_start_s=float(t[window][0]),
         window_end_s=float(t[-1]),
-        max_abs_input_n=u_max,
+        max_abs_input=u_max,
         stop_contact_s=contact,
     )

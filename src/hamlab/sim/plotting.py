@@ -19,8 +19,11 @@ def plot_result(
     """Three stacked panels: angle and reference, error (with the metrics window), input."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.0, 6.0), constrained_layout=True)
-    ax_angle, ax_err, ax_u = fig.subplots(3, 1, sharex=True, height_ratios=[2.2, 1.2, 1.2])
+    has_p = "biceps_pressure_pa" in result.extra
+    fig = Figure(figsize=(7.0, 7.6 if has_p else 6.0), constrained_layout=True)
+    ratios = [2.2, 1.2, 1.2] + ([1.2] if has_p else [])
+    axes = fig.subplots(len(ratios), 1, sharex=True, height_ratios=ratios)
+    ax_angle, ax_err, ax_u = axes[0], axes[1], axes[2]
     t = result.time_s
     m = result.metrics
     ax_angle.plot(t, np.degrees(result.reference_rad), color="#1f77b4", lw=1.6, label="reference")
@@ -49,11 +52,34 @@ def plot_result(
         fontsize=8,
     )
 
-    ax_u.step(t[:-1], result.u_applied_n[:-1], where="post", color="#9467bd", lw=1.0)
-    ax_u.set_ylabel("input U (N)")
-    ax_u.set_xlabel("time (s)")
+    ax_u.step(t[:-1], result.input_applied[:-1], where="post", color="#9467bd", lw=1.0)
+    unit = result.input_unit
+    ax_u.set_ylabel("input U (N)" if unit == "N" else f"actuator input ({unit})")
     ax_u.grid(alpha=0.3)
     ax_u.set_xlim(t[0], t[-1])
+    if has_p:
+        ax_p = axes[3]
+        ax_p.plot(
+            t,
+            result.extra["biceps_pressure_pa"] / 1e6,
+            color="#d62728",
+            lw=1.0,
+            label="biceps line",
+        )
+        ax_p.plot(
+            t,
+            result.extra["triceps_pressure_pa"] / 1e6,
+            color="#1f77b4",
+            lw=1.0,
+            label="triceps line",
+        )
+        rating = result.limits.get("pressure_rating_pa")
+        if rating:
+            ax_p.axhline(rating / 1e6, color="0.3", ls=":", lw=1.0, label="rating")
+        ax_p.set_ylabel("pressure (MPa)")
+        ax_p.legend(loc="upper right", fontsize=8, frameon=False, ncol=3)
+        ax_p.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
     if title is None:
         info = result.info
         title = (

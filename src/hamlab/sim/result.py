@@ -27,9 +27,12 @@ FloatArray = npt.NDArray[np.float64]
 class SimulationResult:
     """Signals at every control sample t_k = k T, k = 0..n.
 
-    ``u_command_n`` is what the controller asked for at t_k, ``u_applied_n`` what the
-    saturated actuator held over [t_k, t_{k+1}). The last sample's input is computed
-    but never applied. ``stop_contact`` marks samples with the joint past a limit.
+    ``input_command`` is what the controller asked for at t_k, ``input_applied`` what the
+    saturated input held over [t_k, t_{k+1}), both in ``input_unit`` (N on the thesis
+    plant: the force difference U; V on the twin: the actuator's driver voltage). The
+    last sample's input is computed but never applied. ``stop_contact`` marks samples
+    with the joint past a limit. ``extra`` holds plant-specific signals (the twin's
+    pressures, rod position, ...), ``limits`` what tripped or was exceeded during the run.
     """
 
     time_s: FloatArray
@@ -40,10 +43,13 @@ class SimulationResult:
     omega_rad_per_s: FloatArray
     theta_measured_rad: FloatArray
     omega_measured_rad_per_s: FloatArray
-    u_command_n: FloatArray
-    u_applied_n: FloatArray
+    input_command: FloatArray
+    input_applied: FloatArray
     stop_contact: npt.NDArray[np.bool_]
     transient_s: float
+    input_unit: str = "N"
+    extra: dict[str, FloatArray] = field(default_factory=dict)
+    limits: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -54,7 +60,7 @@ class SimulationResult:
             self.reference_rad,
             self.theta_rad,
             transient_s=self.transient_s,
-            input_n=self.u_applied_n,
+            input_n=self.input_applied,
             stop_contact=self.stop_contact,
         )
 
@@ -78,9 +84,10 @@ class SimulationResult:
             "omega_rad_per_s": self.omega_rad_per_s,
             "theta_measured_rad": self.theta_measured_rad,
             "omega_measured_rad_per_s": self.omega_measured_rad_per_s,
-            "u_command_n": self.u_command_n,
-            "u_applied_n": self.u_applied_n,
+            f"input_command_{self.input_unit.lower()}": self.input_command,
+            f"input_applied_{self.input_unit.lower()}": self.input_applied,
             "stop_contact": self.stop_contact.astype(np.int8),
+            **self.extra,
             "reference_deg": np.degrees(self.reference_rad),
             "theta_deg": np.degrees(self.theta_rad),
             "error_deg": np.degrees(self.error_rad),
@@ -104,7 +111,12 @@ class SimulationResult:
 
     def summary(self) -> dict[str, Any]:
         """Metrics and run description, JSON-ready."""
-        return {**self.metrics.to_dict(), **{k: v for k, v in self.info.items()}}
+        return {
+            **self.metrics.to_dict(),
+            "input_unit": self.input_unit,
+            **self.info,
+            **({"limits": self.limits} if self.limits else {}),
+        }
 
     def plot(self, path: str | Path | None = None, *, title: str | None = None) -> Figure:
         """Angle vs reference, tracking error and input, on a shared time axis.

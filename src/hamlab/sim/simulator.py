@@ -229,8 +229,8 @@ def make_result(
         omega_rad_per_s=out[:, kernel.C_OMEGA].copy(),
         theta_measured_rad=out[:, kernel.C_THETA_MEAS].copy(),
         omega_measured_rad_per_s=out[:, kernel.C_OMEGA_MEAS].copy(),
-        u_command_n=out[:, kernel.C_U_CMD].copy(),
-        u_applied_n=out[:, kernel.C_U_APP].copy(),
+        input_command=out[:, kernel.C_U_CMD].copy(),
+        input_applied=out[:, kernel.C_U_APP].copy(),
         stop_contact=out[:, kernel.C_CONTACT] > 0.5,
         transient_s=setup.transient_s,
         info=info,
@@ -248,7 +248,7 @@ class BatchResult:
 
     max_error_deg: FloatArray
     rms_error_deg: FloatArray
-    max_abs_input_n: FloatArray
+    max_abs_input: FloatArray
     stop_contact_s: FloatArray
     diverged: npt.NDArray[np.bool_]
     variants: dict[str, FloatArray]
@@ -264,7 +264,7 @@ class BatchResult:
                 **self.variants,
                 "max_error_deg": self.max_error_deg,
                 "rms_error_deg": self.rms_error_deg,
-                "max_abs_input_n": self.max_abs_input_n,
+                "max_abs_input": self.max_abs_input,
                 "stop_contact_s": self.stop_contact_s,
                 "diverged": self.diverged,
             }
@@ -386,7 +386,7 @@ def simulate_batch(
     return BatchResult(
         max_error_deg=max_err,
         rms_error_deg=rms,
-        max_abs_input_n=stats[:, kernel.S_MAX_ABS_U],
+        max_abs_input=stats[:, kernel.S_MAX_ABS_U],
         stop_contact_s=stats[:, kernel.S_CONTACT_SAMPLES] * setup.sample_period_s,
         diverged=diverged,
         variants=variant_info or {},

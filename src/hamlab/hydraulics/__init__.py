@@ -1,0 +1,17 @@
+"""The hydraulic actuation chain: linear actuator, rocking arm and cylinders, oil lines."""
+
+from hamlab.hydraulics.actuator import DutyBudget, actuator_speed_command, seal_friction_n
+from hamlab.hydraulics.line import (
+    line_compliance_m3_per_pa,
+    line_pressure_pa,
+    oil_volume_at_zero_gauge_m3,
+)
+
+__all__ = [
+    "DutyBudget",
+    "actuator_speed_command",
+    "line_compliance_m3_per_pa",
+    "line_pressure_pa",
+    "oil_volume_at_zero_gauge_m3",
+    "seal_friction_n",
+]
