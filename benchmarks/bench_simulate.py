@@ -54,7 +54,7 @@ def _median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 
 def _closed_loop_rhs(plant: ThesisPlant, ctrl: Backstepping) -> Callable[..., np.ndarray]:
-    lo, hi = plant.input_limits_n
+    lo, hi = plant.input_limits
     pm, p, gain = ctrl.kernel_spec().model, plant.packed, ctrl.gain
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:

@@ -2,16 +2,45 @@
 
 ``error_model="numpy"`` makes a division by zero give inf/nan (which the loop detects as
 divergence) instead of raising, and so removes a branch from every division in the hot
-loop. ``cache=True`` keeps compiled code across processes (next to the sources, or in
-``NUMBA_CACHE_DIR``). No fast-math: the loop relies on IEEE inf/nan to detect divergence.
+loop. No fast-math: the loop relies on IEEE inf/nan to detect divergence.
+
+``cache=True`` keeps compiled code across processes. Numba keys its cache on the file
+of each function only, so a loop compiled with an old version of a function it calls
+from another file would be reused; hamlab therefore caches in a directory named after a
+fingerprint of all its sources (under ``NUMBA_CACHE_DIR`` if set, else the user's cache
+directory), and any change to any source compiles afresh.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
+import numba
 from numba import njit
+
+
+def _source_fingerprint() -> str:
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256(numba.__version__.encode())
+    for f in sorted(root.rglob("*.py")):
+        st = f.stat()
+        h.update(f"{f.relative_to(root)}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME")
+    root = Path(base) if base else Path.home() / ".cache"
+    sub = Path("hamlab-numba") if not os.environ.get("NUMBA_CACHE_DIR") else Path("hamlab")
+    return root / sub / _source_fingerprint()
+
+
+CACHE_DIR = _cache_dir()
+setattr(numba.config, "CACHE_DIR", str(CACHE_DIR))  # noqa: B010 (untyped module attribute)
 
 JIT_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy"}
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -53,10 +54,11 @@ def cli() -> None:
 )
 @click.option(
     "--plant",
-    type=click.Choice(["thesis"]),
+    type=click.Choice(["thesis", "twin"]),
     default="thesis",
     show_default=True,
-    help="Plant model: the thesis elbow of eq. (3.12), input U in newtons.",
+    help="thesis: the elbow of eq. (3.12), driven by U (N). twin: the rig's hydraulic chain, "
+    "driven by the actuator's voltage.",
 )
 @click.option(
     "--controller",
@@ -142,12 +144,14 @@ def cli() -> None:
     help="Backstepping gain N (> 1).",
 )
 @click.option(
-    "--input-n",
+    "--input",
+    "input_value",
     type=float,
     default=None,
-    metavar="N",
+    metavar="VALUE",
     callback=_finite,
-    help="Open-loop input U [default: the input that holds the initial angle].",
+    help="Open-loop input in the plant's unit: U in N (thesis) or V (twin) "
+    "[default: the input that holds the initial state].",
 )
 @click.option(
     "--noise",
@@ -184,7 +188,7 @@ def track(
     sample_period: float | None,
     transient: float | None,
     gain: float | None,
-    input_n: float | None,
+    input_value: float | None,
     noise: float | None,
     seed: int,
     out: Path | None,
@@ -197,10 +201,11 @@ def track(
     """
     import numpy as np
 
-    from hamlab.control import PID, Backstepping, OpenLoop
+    from hamlab.control import OpenLoop, make_controller
     from hamlab.params import load_preset
-    from hamlab.plant import ThesisPlant
+    from hamlab.plant import ThesisPlant, TwinPlant
     from hamlab.sim import CsvReference, Sine, Step, simulate
+    from hamlab.sim.simulator import LimitWarning
 
     overrides: dict[str, Any] = {}
     if sample_period is not None:
@@ -225,7 +230,7 @@ def track(
             f"{reference!r}: expected 'sine', 'step' or an existing CSV file",
             param_hint="'--reference'",
         )
-    the_plant = ThesisPlant(rig)
+    the_plant: Any = ThesisPlant(rig) if plant == "thesis" else TwinPlant(rig)
     lo, hi = rig.joint.angle_min_rad, rig.joint.angle_max_rad
     ref_span = ref.sample(np.linspace(0.0, duration, 2001))[:, 0]
     if ref_span.min() < lo - 1e-9 or ref_span.max() > hi + 1e-9:
@@ -235,17 +240,21 @@ def track(
             f"{math.degrees(lo):.0f}° and {math.degrees(hi):.0f}°",
             err=True,
         )
-    if controller == "backstepping":
-        ctrl: Any = Backstepping.from_params(rig)
-    elif controller == "pid":
-        ctrl = PID.from_params(rig)
+    if controller == "open-loop":
+        x0 = the_plant.initial_state(float(ref_span[0]))
+        u0 = the_plant.hold_input(x0) if input_value is None else input_value
+        period = rig.controller.pid.sample_period_s if sample_period is None else sample_period
+        ctrl: Any = OpenLoop(u0, period)
     else:
-        u0 = the_plant.equilibrium_input_n(float(ref_span[0])) if input_n is None else input_n
-        ctrl = OpenLoop(
-            u0, rig.controller.pid.sample_period_s if sample_period is None else sample_period
-        )
+        ctrl = make_controller(controller, rig, plant)
 
-    result = simulate(the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LimitWarning)
+        result = simulate(
+            the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient
+        )
+    for w in caught:
+        click.echo(f"hamlab: warning: {w.message}", err=True)
     summary = result.summary()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -290,6 +299,59 @@ def presets(name: str | None) -> None:
         raise ConfigError(f"preset {name!r} is not built in (available: {', '.join(names)})")
     click.echo(
         (resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False
+    )
+
+
+@cli.group()
+def twin() -> None:
+    """The rig twin: the hydraulic actuation chain of the thesis rig."""
+
+
+@twin.command("info")
+@click.option(
+    "--preset",
+    default="thesis",
+    show_default=True,
+    metavar="NAME|FILE.toml",
+    help="Built-in preset name, or a TOML file overriding any of its fields.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+def twin_info(preset: str, as_json: bool) -> None:
+    """What the twin can reach: joint-angle range, U range, pre-charge, line stiffness."""
+    from hamlab.params import load_preset
+    from hamlab.plant import TwinPlant
+    from hamlab.plant.twin import line_summary
+
+    rig = load_preset(preset)
+    tp = TwinPlant(rig)
+    ws = tp.workspace()
+    data = {**ws.to_dict(), **line_summary(tp)}
+    if as_json:
+        click.echo(json.dumps(_jsonable(data)))
+        return
+    click.echo(f"rig twin ({rig.name})")
+    click.echo(
+        f"  holds still from {ws.angle_min_deg:.1f}° ({ws.limited_by_min}) "
+        f"to {ws.angle_max_deg:.1f}° ({ws.limited_by_max})"
+    )
+    click.echo(
+        f"  U = F_ct - F_cb at the mid angle: {ws.u_min_n:.0f} N to {ws.u_max_n:.0f} N "
+        f"(holding the load there takes {ws.hold_u_at_mid_n:.0f} N)"
+    )
+    click.echo(
+        f"  pre-charge: biceps {data['precharge_biceps_pa'] / 1e6:.3f} MPa, "
+        f"triceps {data['precharge_triceps_pa'] / 1e6:.3f} MPa (rating "
+        f"{ws.max_pressure_pa / 1e6:.2f} MPa)"
+    )
+    click.echo(
+        f"  each line holds {data['line_oil_volume_ml']:.2f} mL of oil; the cylinder "
+        f"sweeps {data['cylinder_swept_volume_ml']:.2f} mL; the muscle swallows "
+        f"{data['muscle_volume_per_mm_ml']:.3f} mL/mm at mid"
+    )
+    click.echo(
+        f"  effective bulk modulus at pre-charge: biceps line "
+        f"{data['effective_bulk_modulus_biceps_pa'] / 1e6:.0f} MPa, triceps line "
+        f"{data['effective_bulk_modulus_triceps_pa'] / 1e6:.0f} MPa"
     )
 
 

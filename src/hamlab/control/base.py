@@ -21,14 +21,16 @@ from hamlab.errors import ConfigError
 FloatArray = npt.NDArray[np.float64]
 
 #: Controller kinds understood by the compiled simulation loop.
-KIND_OPEN_LOOP, KIND_BACKSTEPPING, KIND_PID = 0, 1, 2
+KIND_OPEN_LOOP, KIND_BACKSTEPPING, KIND_PID, KIND_CASCADE = 0, 1, 2, 3
 
 
 class Measurement(NamedTuple):
-    """What the controller sees at a sample: the sensed angle and angular velocity."""
+    """What the controller sees at a sample: the sensed angle and angular velocity, and
+    on the rig twin the actuator rod's position (its feedback potentiometer)."""
 
     theta_rad: float
     omega_rad_per_s: float
+    rod_position_m: float = float("nan")
 
 
 class ReferenceSample(NamedTuple):

@@ -44,9 +44,14 @@ def air_volume_m3(p_pa: float, v_air0_m3: float, p_atm_pa: float) -> float:
 
 @jit
 def oil_volume_at_zero_gauge_m3(
-    p_pa: float, v_motion_m3: float, v_tube0_m3: float, beta_tube_pa: float,
-    beta_oil_pa: float, v_air0_m3: float, p_atm_pa: float,
-) -> float:  # fmt: skip
+    p_pa: float,
+    v_motion_m3: float,
+    v_tube0_m3: float,
+    beta_tube_pa: float,
+    beta_oil_pa: float,
+    v_air0_m3: float,
+    p_atm_pa: float,
+) -> float:
     """V_oil0 = V_oil(p) e^(p/β_o): the line's oil mass, as a volume at zero gauge."""
     v_oil = (
         v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - air_volume_m3(p_pa, v_air0_m3, p_atm_pa)
@@ -56,9 +61,14 @@ def oil_volume_at_zero_gauge_m3(
 
 @jit
 def line_compliance_m3_per_pa(
-    p_pa: float, v_motion_m3: float, v_tube0_m3: float, beta_tube_pa: float,
-    beta_oil_pa: float, v_air0_m3: float, p_atm_pa: float,
-) -> float:  # fmt: skip
+    p_pa: float,
+    v_motion_m3: float,
+    v_tube0_m3: float,
+    beta_tube_pa: float,
+    beta_oil_pa: float,
+    v_air0_m3: float,
+    p_atm_pa: float,
+) -> float:
     """C(p) = V_tube0/β_tube + V_oil(p)/β_o + V_air0 p_atm/(p + p_atm)² (m³/Pa)."""
     pa = _abs_pressure(p_pa, p_atm_pa)
     v_air = v_air0_m3 * p_atm_pa / pa
@@ -68,9 +78,15 @@ def line_compliance_m3_per_pa(
 
 @jit
 def line_pressure_pa(
-    v_motion_m3: float, v_oil0_m3: float, v_tube0_m3: float, beta_tube_pa: float,
-    beta_oil_pa: float, v_air0_m3: float, p_atm_pa: float, p_guess_pa: float,
-) -> float:  # fmt: skip
+    v_motion_m3: float,
+    v_oil0_m3: float,
+    v_tube0_m3: float,
+    beta_tube_pa: float,
+    beta_oil_pa: float,
+    v_air0_m3: float,
+    p_atm_pa: float,
+    p_guess_pa: float,
+) -> float:
     """The gauge pressure at which the line holds its oil in the volume ``v_motion_m3``.
 
     Newton's method on g(p) = container − fluid, which is increasing and concave, from
@@ -91,7 +107,7 @@ def line_pressure_pa(
         p_new = p - step
         if p_new < -0.999 * p_atm_pa:
             p_new = 0.5 * (p - 0.999 * p_atm_pa)
-        if abs(p_new - p) < 1e-6 * (abs(p) + 1.0):
+        if abs(p_new - p) < 1e-3:
             return p_new
         p = p_new
     return p

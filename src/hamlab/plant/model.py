@@ -57,9 +57,20 @@ class ThesisPlant:
         """The measured quantity: the joint angle θ (rad)."""
         return np.asarray(x, dtype=float)[:1].copy()
 
+    input_unit = "N"
+
     @property
-    def input_limits_n(self) -> tuple[float, float]:
+    def input_limits(self) -> tuple[float, float]:
+        """Saturation of U (N)."""
         return (self.params.input.input_min_n, self.params.input.input_max_n)
+
+    def initial_state(self, theta_rad: float = 0.0) -> FloatArray:
+        """At rest at ``theta_rad`` (a simulation starts at rest on its reference)."""
+        return np.array([float(theta_rad), 0.0])
+
+    def hold_input(self, state: npt.ArrayLike) -> float:
+        """The input that holds the joint still where it is (static torque balance)."""
+        return self.equilibrium_input_n(float(np.asarray(state, dtype=float)[0]))
 
     def equilibrium_input_n(self, theta_rad: float) -> float:
         """The input that holds the joint still at ``theta_rad`` (static torque balance)."""
@@ -84,7 +95,7 @@ class ThesisPlant:
         """Hold ``u_n`` (clipped to the input limits) for ``duration_s``; return the state."""
         if not duration_s > 0:
             raise ConfigError(f"step duration_s = {duration_s!r} must be > 0")
-        lo, hi = self.input_limits_n
+        lo, hi = self.input_limits
         u = min(max(float(u_n), lo), hi)
         n = max(1, math.ceil(duration_s / self.params.simulation.max_plant_step_s - 1e-9))
         dt = duration_s / n

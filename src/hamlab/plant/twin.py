@@ -67,9 +67,13 @@ class TwinPlant:
 
     kind = "twin"
     state_names = (
-        "theta_rad", "omega_rad_per_s", "rod_position_m", "rod_speed_m_per_s",
-        "biceps_pressure_pa", "triceps_pressure_pa",
-    )  # fmt: skip
+        "theta_rad",
+        "omega_rad_per_s",
+        "rod_position_m",
+        "rod_speed_m_per_s",
+        "biceps_pressure_pa",
+        "triceps_pressure_pa",
+    )
     output_names = ("theta_rad",)
 
     def __init__(self, params: RigParams | None = None) -> None:
@@ -101,6 +105,13 @@ class TwinPlant:
         """At rest at the mid angle, rod at mid stroke, lines at their pre-charge."""
         pb, pt = tm.precharge_pa(self.params)
         return np.array([0.0, 0.0, self.params.twin.actuator.stroke_m / 2, 0.0, pb, pt])
+
+    def initial_state(self, theta_rad: float = 0.0) -> FloatArray:
+        """Where a run starts: :meth:`rest_state`, at the mid angle where the valves were
+        set, whatever the reference's first angle (a run that starts elsewhere begins
+        with a transient, as the rig does)."""
+        del theta_rad
+        return self.rest_state()
 
     def hold_input(self, state: FloatArray | None = None) -> float:
         """The input that keeps the rig as it is: 0 V (the worm gear holds), or the rod's
@@ -169,8 +180,14 @@ class TwinPlant:
             tm.twin_rates(np.asarray(x, dtype=float), float(u[0]), packed, dy)
             return dy
 
-        return ct.nlsys(updfcn, lambda t, x, u, params: x[:1], inputs=list(self.input_names),
-                        outputs=["theta_rad"], states=list(self.state_names), name=name)  # fmt: skip
+        return ct.nlsys(
+            updfcn,
+            lambda t, x, u, params: x[:1],
+            inputs=list(self.input_names),
+            outputs=["theta_rad"],
+            states=list(self.state_names),
+            name=name,
+        )
 
     # -- statics ----------------------------------------------------------------------
     def static_torque_n_m(
@@ -182,7 +199,7 @@ class TwinPlant:
         y = np.array([theta_rad, 0.0, rod_position_m, 0.0, pb, pt])
         dy = np.zeros(tm.N_TWIN_STATES)
         tm.twin_rates(y, self.hold_input(y), p, dy)
-        return dy[1] * p[tm.I_I], float(pb), float(pt)
+        return float(dy[1] * p[tm.I_I]), float(pb), float(pt)
 
     def static_state(self, rod_position_m: float) -> StaticState:
         """The equilibrium angle for a rod held at ``rod_position_m`` (a root solve of the
@@ -191,7 +208,10 @@ class TwinPlant:
         Raises :class:`ConfigError` if no equilibrium lies between the joint limits.
         """
         j = self.params.joint
-        f = lambda th: self.static_torque_n_m(th, rod_position_m)[0]  # noqa: E731
+
+        def f(th: float) -> float:
+            return self.static_torque_n_m(th, rod_position_m)[0]
+
         lo, hi = j.angle_min_rad, j.angle_max_rad
         if f(lo) * f(hi) > 0:
             raise ConfigError(
@@ -202,10 +222,13 @@ class TwinPlant:
         _, pb, pt = self.static_torque_n_m(th, rod_position_m)
         fb, ft = tm.contractile_forces_n(th, pb, pt, self.packed)
         return StaticState(
-            rod_position_m=rod_position_m, theta_rad=th, biceps_pressure_pa=pb,
-            triceps_pressure_pa=pt, u_n=ft - fb,
+            rod_position_m=rod_position_m,
+            theta_rad=th,
+            biceps_pressure_pa=pb,
+            triceps_pressure_pa=pt,
+            u_n=ft - fb,
             actuator_force_n=float(tm.actuator_force_n(pb, pt, 0.0, self.packed)),
-        )  # fmt: skip
+        )
 
     def workspace(self, n: int = 181) -> Workspace:
         """Angles the twin can hold and the U range at mid, within stroke and pressure."""
@@ -215,7 +238,9 @@ class TwinPlant:
         stroke = tw.actuator.stroke_m
 
         def hold(theta: float) -> tuple[str, float] | tuple[None, float]:
-            f = lambda x: self.static_torque_n_m(theta, x)[0]  # noqa: E731
+            def f(x: float) -> float:
+                return self.static_torque_n_m(theta, x)[0]
+
             f0, f1 = f(0.0), f(stroke)
             if f0 > 0:
                 return "rod fully retracted", 0.0
@@ -249,8 +274,36 @@ class TwinPlant:
                 us.append(ft - fb)
         hold_mid = -j.gravity_torque_n_m * math.sqrt(0.5) / j.muscle_moment_arm_m
         return Workspace(
-            angle_min_deg=math.degrees(thetas[i_lo]), angle_max_deg=math.degrees(thetas[i_hi]),
-            limited_by_min=str(lim_lo), limited_by_max=str(lim_hi),
-            u_min_n=float(min(us)), u_max_n=float(max(us)), hold_u_at_mid_n=hold_mid,
+            angle_min_deg=math.degrees(thetas[i_lo]),
+            angle_max_deg=math.degrees(thetas[i_hi]),
+            limited_by_min=str(lim_lo),
+            limited_by_max=str(lim_hi),
+            u_min_n=float(min(us)),
+            u_max_n=float(max(us)),
+            hold_u_at_mid_n=hold_mid,
             max_pressure_pa=p_max,
-        )  # fmt: skip
+        )
+
+
+def line_summary(plant: TwinPlant) -> dict[str, float]:
+    """Volumes, pre-charge and effective stiffness of the twin's lines at rest."""
+    from hamlab.hydraulics.line import line_compliance_m3_per_pa
+
+    p = plant.packed
+    y = plant.rest_state()
+    vb, vt = tm.motion_volumes_m3(0.0, float(y[2]), p)
+    out: dict[str, float] = {
+        "precharge_biceps_pa": float(y[4]),
+        "precharge_triceps_pa": float(y[5]),
+        "line_oil_volume_ml": float(p[tm.I_VOIL0B]) * 1e6,
+        "cylinder_swept_volume_ml": plant.params.twin.cylinder.area_m2
+        * plant.params.twin.cylinder.stroke_m
+        * 1e6,
+        "muscle_volume_per_mm_ml": -float(tm.muscle_dvdl_m2(p[tm.I_LMID], p)) * 1e3,
+    }
+    for side, v, pr in (("biceps", vb, y[4]), ("triceps", vt, y[5])):
+        c = line_compliance_m3_per_pa(
+            pr, v, p[tm.I_VTUBE], p[tm.I_BETAT], p[tm.I_BETAO], p[tm.I_VAIR0], p[tm.I_PATM]
+        )
+        out[f"effective_bulk_modulus_{side}_pa"] = float(v / c)
+    return out

@@ -37,12 +37,59 @@ from hamlab.plant import thesis
 
 FloatArray = npt.NDArray[np.float64]
 
-(I_I, I_W, I_R, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP,
- I_KI0, I_KI1, I_KI2, I_KD0, I_KD1, I_KD2, I_CI0, I_CI1, I_CI2, I_CD0, I_CD1, I_CD2,
- I_AM, I_LA, I_LB, I_LK, I_L0, I_LMID, I_B2, I_4PIN2, I_VWALL,
- I_ACYL, I_RATIO, I_XMID, I_STROKE, I_V0, I_FDYN, I_TAU, I_MODE, I_KPOS, I_VSUP,
- I_FC, I_CV, I_VS, I_VCYLMID, I_VTUBE, I_BETAT, I_BETAO, I_VAIR0, I_PATM,
- I_VOIL0B, I_VOIL0T, I_PMAX, I_FSTATIC) = range(51)  # fmt: skip
+(
+    I_I,
+    I_W,
+    I_R,
+    I_TMIN,
+    I_TMAX,
+    I_KSTOP,
+    I_CSTOP,
+    I_KI0,
+    I_KI1,
+    I_KI2,
+    I_KD0,
+    I_KD1,
+    I_KD2,
+    I_CI0,
+    I_CI1,
+    I_CI2,
+    I_CD0,
+    I_CD1,
+    I_CD2,
+    I_AM,
+    I_LA,
+    I_LB,
+    I_LK,
+    I_L0,
+    I_LMID,
+    I_B2,
+    I_4PIN2,
+    I_VWALL,
+    I_ACYL,
+    I_RATIO,
+    I_XMID,
+    I_STROKE,
+    I_V0,
+    I_FDYN,
+    I_TAU,
+    I_MODE,
+    I_KPOS,
+    I_VSUP,
+    I_FC,
+    I_CV,
+    I_VS,
+    I_VCYLMID,
+    I_VTUBE,
+    I_BETAT,
+    I_BETAO,
+    I_VAIR0,
+    I_PATM,
+    I_VOIL0B,
+    I_VOIL0T,
+    I_PMAX,
+    I_FSTATIC,
+) = range(51)
 N_TWIN_PACKED = 51
 N_TWIN_STATES = 6
 _SQRT_HALF = math.sqrt(0.5)
@@ -55,19 +102,19 @@ _SQRT_HALF = math.sqrt(0.5)
 def force_per_pa_m2(eps: float, p: FloatArray) -> float:
     """Contractile force per pascal at contraction ε (the static law), never negative."""
     k_eps = 1.0 - p[I_LK] * eps
-    return max(p[I_AM] * (p[I_LA] * k_eps * k_eps - p[I_LB]), 0.0)
+    return float(max(p[I_AM] * (p[I_LA] * k_eps * k_eps - p[I_LB]), 0.0))
 
 
 @jit
 def muscle_oil_volume_m3(length_m: float, p: FloatArray) -> float:
     """Oil inside one muscle: the braid's volume (b² L − L³)/(4πn²) less the rubber wall."""
-    return (p[I_B2] * length_m - length_m**3) / p[I_4PIN2] - p[I_VWALL]
+    return float((p[I_B2] * length_m - length_m**3) / p[I_4PIN2] - p[I_VWALL])
 
 
 @jit
 def muscle_dvdl_m2(length_m: float, p: FloatArray) -> float:
     """dV/dL = (b² − 3L²)/(4πn²) of the braid (negative: shortening swallows oil)."""
-    return (p[I_B2] - 3.0 * length_m * length_m) / p[I_4PIN2]
+    return float((p[I_B2] - 3.0 * length_m * length_m) / p[I_4PIN2])
 
 
 @jit
@@ -102,7 +149,7 @@ def passive_force_n(x: float, v: float, p: FloatArray) -> float:
     else:
         k = p[I_KD0] + x * (p[I_KD1] + x * p[I_KD2])
         c = p[I_CD0] + v * (p[I_CD1] + v * p[I_CD2])
-    return -c * v - k * x
+    return float(-c * v - k * x)
 
 
 @jit
@@ -110,7 +157,7 @@ def actuator_force_n(p_b: float, p_t: float, v_a: float, p: FloatArray) -> float
     """Force the rod must push with: the pressure difference on the pistons plus seals."""
     sdot = p[I_RATIO] * v_a
     f_seal = seal_friction_n(sdot, p[I_FC], p[I_CV], p[I_VS])
-    return p[I_RATIO] * (p[I_ACYL] * (p_b - p_t) + 2.0 * f_seal)
+    return float(p[I_RATIO] * (p[I_ACYL] * (p_b - p_t) + 2.0 * f_seal))
 
 
 @jit
@@ -131,10 +178,7 @@ def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     elif th < p[I_TMIN]:
         torque += max(0.0, -p[I_KSTOP] * (th - p[I_TMIN]) - p[I_CSTOP] * w)
     # actuator: demand as a fraction of full speed, then the motor's speed-force line
-    if p[I_MODE] == 0.0:
-        demand = u / p[I_VSUP]
-    else:
-        demand = p[I_KPOS] * (u - xa) / p[I_V0]
+    demand = u / p[I_VSUP] if p[I_MODE] == 0.0 else p[I_KPOS] * (u - xa) / p[I_V0]
     v_cmd = actuator_speed_command(demand, actuator_force_n(pb, pt, va, p), p[I_V0], p[I_FDYN])
     if (xa >= p[I_STROKE] and v_cmd > 0.0) or (xa <= 0.0 and v_cmd < 0.0):
         v_cmd = 0.0  # limit switches cut the motor at the ends of the stroke
@@ -210,43 +254,56 @@ def static_pressures_pa(
 
 @jit
 def allocate_rod_position_m(
-    theta: float, u_desired_n: float, x_guess: float, p: FloatArray
-) -> float:
+    theta: float,
+    u_desired_n: float,
+    x_guess: float,
+    pb_guess: float,
+    pt_guess: float,
+    p: FloatArray,
+) -> tuple[float, float, float]:
     """The chain's static inverse: the rod position that delivers U = F_ct − F_cb at θ.
 
-    U falls monotonically as the rod pushes (biceps pressure up, triceps down), so a
-    safeguarded secant search on [0, stroke] finds it; outside the reachable range the
-    nearest end of the stroke is returned (the actuator's limit).
+    Returns (x_a, p_b, p_t). U falls monotonically as the rod pushes (biceps pressure up,
+    triceps down), so a secant search from the warm start ``x_guess`` (with the line
+    pressures warm-started too) converges in a few steps; it falls back to bisection if
+    a step leaves the bracket. Outside the reachable range the nearest end of the stroke
+    is returned (the actuator's limit).
     """
     lo = 0.0
     hi = p[I_STROKE]
-    pb0, pt0 = static_pressures_pa(theta, lo, p, 0.0, 0.0)
-    fb, ft = contractile_forces_n(theta, pb0, pt0, p)
-    g_lo = ft - fb - u_desired_n
-    if g_lo <= 0.0:
-        return lo
-    pb1, pt1 = static_pressures_pa(theta, hi, p, pb0, pt0)
-    fb, ft = contractile_forces_n(theta, pb1, pt1, p)
-    g_hi = ft - fb - u_desired_n
-    if g_hi >= 0.0:
-        return hi
     x = min(max(x_guess, lo), hi)
-    pb, pt = 0.5 * (pb0 + pb1), 0.5 * (pt0 + pt1)
+    pb, pt = static_pressures_pa(theta, x, p, pb_guess, pt_guess)
+    fb, ft = contractile_forces_n(theta, pb, pt, p)
+    g = ft - fb - u_desired_n
+    h = 1e-5 if x < hi - 1e-5 else -1e-5
+    x1 = x + h
+    pb1, pt1 = static_pressures_pa(theta, x1, p, pb, pt)
+    fb, ft = contractile_forces_n(theta, pb1, pt1, p)
+    g1 = ft - fb - u_desired_n
     for _ in range(60):
-        pb, pt = static_pressures_pa(theta, x, p, pb, pt)
-        fb, ft = contractile_forces_n(theta, pb, pt, p)
-        g = ft - fb - u_desired_n
-        if g > 0.0:
-            lo, g_lo = x, g
+        if abs(g1) < 1e-3:
+            return x1, pb1, pt1
+        if g1 > 0.0:
+            lo = max(lo, x1)
         else:
-            hi, g_hi = x, g
-        if abs(g) < 1e-6 or hi - lo < 1e-10:
-            return x
-        x_new = lo + g_lo * (hi - lo) / (g_lo - g_hi)  # regula falsi inside the bracket
-        if not (lo < x_new < hi) or abs(x_new - x) < 1e-12:
-            x_new = 0.5 * (lo + hi)
-        x = x_new
-    return x
+            hi = min(hi, x1)
+        slope = (g1 - g) / (x1 - x) if x1 != x else 0.0
+        x_new = x1 - g1 / slope if slope < 0.0 else 0.5 * (lo + hi)
+        if not (lo <= x_new <= hi):
+            if x_new > hi and hi == p[I_STROKE]:
+                x_new = hi
+            elif x_new < lo and lo == 0.0:
+                x_new = lo
+            else:
+                x_new = 0.5 * (lo + hi)
+        x, g, pb, pt = x1, g1, pb1, pt1
+        x1 = x_new
+        pb1, pt1 = static_pressures_pa(theta, x1, p, pb, pt)
+        fb, ft = contractile_forces_n(theta, pb1, pt1, p)
+        g1 = ft - fb - u_desired_n
+        if (x1 == p[I_STROKE] and g1 > 0.0) or (x1 == 0.0 and g1 < 0.0) or hi - lo < 1e-12:
+            return x1, pb1, pt1
+    return x1, pb1, pt1
 
 
 # -- packing --------------------------------------------------------------------------------
@@ -277,7 +334,7 @@ def precharge_pa(params: RigParams) -> tuple[float, float]:
 
 def pack_twin(params: RigParams) -> FloatArray:
     """The twin's parameters as the float64 vector its equations take."""
-    j, m, tw = params.joint, params.muscle, params.twin
+    _j, m, tw = params.joint, params.muscle, params.twin
     g = m.geometry
     braid = Braid.from_rest(g)
     a0 = g.braid_angle_rad

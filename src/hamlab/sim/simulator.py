@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import sys
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +23,8 @@ from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams, SensorParams
 from hamlab.plant import thesis
 from hamlab.plant.model import ThesisPlant
-from hamlab.sim import kernel
+from hamlab.plant.twin import TwinPlant
+from hamlab.sim import kernel, kernel_twin
 from hamlab.sim.references import Reference
 from hamlab.sim.result import SimulationResult
 from hamlab.sim.sensor import noise_sequence, pack_sensor
@@ -46,8 +48,11 @@ class LoopSetup:
     i_start: int
 
 
+Plant = ThesisPlant | TwinPlant
+
+
 def prepare(
-    plant: ThesisPlant,
+    plant: Plant,
     controller: Controller,
     reference: Reference,
     *,
@@ -75,13 +80,13 @@ def prepare(
     t = np.arange(n + 1, dtype=np.float64) * ts
     ref = reference.sample(t)
     if initial_state is None:
-        x0 = np.array([ref[0, 0], 0.0])
+        x0 = plant.initial_state(float(ref[0, 0]))
     else:
         x0 = np.asarray(initial_state, dtype=float).reshape(-1)
-        if x0.shape != (2,) or not np.all(np.isfinite(x0)):
+        if x0.shape != (len(plant.state_names),) or not np.all(np.isfinite(x0)):
             raise ConfigError(
-                f"initial_state = {initial_state!r} is invalid: "
-                "expected finite (theta_rad, omega_rad_per_s)"
+                f"initial_state = {initial_state!r} is invalid: expected "
+                f"{len(plant.state_names)} finite numbers {plant.state_names}"
             )
     u_open = controller.command_at(t) if isinstance(controller, OpenLoop) else np.zeros(0)
     tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
@@ -104,20 +109,20 @@ def prepare(
 
 
 def _start_controller(
-    controller: Controller, plant: ThesisPlant, setup: LoopSetup, hold_start: bool, seed: int | None
+    controller: Controller, plant: Plant, setup: LoopSetup, hold_start: bool, seed: int | None
 ) -> None:
     controller.reset(seed=seed)
     if hold_start:
         th0 = float(setup.x0[0])
         controller.bumpless_start(
-            plant.equilibrium_input_n(th0),
+            plant.hold_input(setup.x0),
             Measurement(th0, float(setup.x0[1])),
             ReferenceSample(*setup.ref[0]),
         )
 
 
 def simulate(
-    plant: ThesisPlant,
+    plant: Plant,
     controller: Controller,
     reference: Reference,
     *,
@@ -173,43 +178,132 @@ def simulate(
     spec = controller.kernel_spec()
     sp = setup.sensor
     noise = noise_sequence(sp, setup.n + 1, seed)
-    out = np.empty((setup.n + 1, kernel.N_COLS))
-    lo, hi = plant.input_limits_n
-    kernel.run_core(
-        float(setup.x0[0]),
-        float(setup.x0[1]),
-        setup.n,
-        setup.n_sub,
-        setup.sample_period_s,
-        plant.packed,
-        spec.kind,
-        spec.params,
-        spec.state.copy(),
-        spec.model,
-        setup.ref,
-        setup.u_open,
-        noise,
-        0.0,
-        pack_sensor(sp, setup.sample_period_s),
-        np.zeros(3),
-        lo,
-        hi,
-        setup.i_start,
-        True,
-        out,
-    )
-    return make_result(out, setup, plant, controller, reference, seed)
+    q = pack_sensor(sp, setup.sample_period_s)
+    lo, hi = plant.input_limits
+    if isinstance(plant, TwinPlant):
+        act = plant.params.twin.actuator
+        out = np.empty((setup.n + 1, kernel_twin.N_COLS))
+        stats = kernel_twin.run_twin_core(
+            setup.x0,
+            setup.n,
+            setup.n_sub,
+            setup.sample_period_s,
+            plant.packed,
+            spec.kind,
+            spec.params,
+            spec.state.copy(),
+            spec.model,
+            setup.ref,
+            setup.u_open,
+            noise,
+            0.0,
+            q,
+            np.zeros(3),
+            lo,
+            hi,
+            setup.i_start,
+            act.duty_cycle,
+            act.duty_budget_s,
+            True,
+            out,
+        )
+    else:
+        out = np.empty((setup.n + 1, kernel.N_COLS))
+        stats = kernel.run_core(
+            float(setup.x0[0]),
+            float(setup.x0[1]),
+            setup.n,
+            setup.n_sub,
+            setup.sample_period_s,
+            plant.packed,
+            spec.kind,
+            spec.params,
+            spec.state.copy(),
+            spec.model,
+            setup.ref,
+            setup.u_open,
+            noise,
+            0.0,
+            q,
+            np.zeros(3),
+            lo,
+            hi,
+            setup.i_start,
+            True,
+            out,
+        )
+    return make_result(out, stats, setup, plant, controller, reference, seed)
+
+
+def _twin_extra_and_limits(
+    out: FloatArray, stats: FloatArray, setup: LoopSetup, plant: TwinPlant
+) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+    K = kernel_twin
+    extra = {
+        "rod_position_m": out[:, K.C_ROD].copy(),
+        "rod_speed_m_per_s": out[:, K.C_ROD_SPEED].copy(),
+        "biceps_pressure_pa": out[:, K.C_PB].copy(),
+        "triceps_pressure_pa": out[:, K.C_PT].copy(),
+        "actuator_force_n": out[:, K.C_F_ACT].copy(),
+        "u_force_n": out[:, K.C_U_FORCE].copy(),
+        "u_desired_n": out[:, K.C_U_DESIRED].copy(),
+        "rod_target_m": out[:, K.C_ROD_TARGET].copy(),
+        "duty_budget_s": out[:, K.C_DUTY].copy(),
+    }
+    tw = plant.params.twin
+    ts = setup.sample_period_s
+    limits: dict[str, Any] = {
+        "pressure_rating_pa": tw.max_pressure_pa,
+        "max_biceps_pressure_pa": float(stats[K.S_MAX_PB]),
+        "max_triceps_pressure_pa": float(stats[K.S_MAX_PT]),
+        "min_line_pressure_pa": float(stats[K.S_MIN_P]),
+        "over_pressure_s": float(stats[K.S_OVER_PRESSURE_SAMPLES]) * ts,
+        "rod_at_end_of_stroke_s": float(stats[K.S_ROD_LIMIT_SAMPLES]) * ts,
+        "max_actuator_force_n": float(stats[K.S_MAX_F_ACT]),
+        "holding_force_exceeded_s": float(stats[K.S_OVER_HOLDING_SAMPLES]) * ts,
+        "duty_budget_min_s": float(stats[K.S_DUTY_MIN]),
+        "duty_budget_capacity_s": tw.actuator.duty_budget_s,
+    }
+    tripped = []
+    if limits["over_pressure_s"] > 0:
+        peak = max(limits["max_biceps_pressure_pa"], limits["max_triceps_pressure_pa"])
+        tripped.append(
+            f"line pressure above the {tw.max_pressure_pa / 1e6:g} MPa rating for "
+            f"{limits['over_pressure_s']:.3g} s (peak {peak / 1e6:.3g} MPa)"
+        )
+    if limits["rod_at_end_of_stroke_s"] > 0:
+        tripped.append(
+            f"actuator rod at an end of its stroke for {limits['rod_at_end_of_stroke_s']:.3g} s"
+        )
+    if limits["holding_force_exceeded_s"] > 0:
+        tripped.append(
+            f"actuator force above its {tw.actuator.static_force_n:g} N holding force for "
+            f"{limits['holding_force_exceeded_s']:.3g} s"
+        )
+    if limits["duty_budget_min_s"] < 0:
+        tripped.append(
+            f"actuator duty cycle exceeded: ran {-limits['duty_budget_min_s']:.3g} s past its "
+            f"{tw.actuator.duty_cycle:.0%} thermal budget"
+        )
+    if limits["min_line_pressure_pa"] < 0:
+        tripped.append(
+            "a line fell below atmospheric pressure "
+            f"({limits['min_line_pressure_pa'] / 1e3:.3g} kPa gauge)"
+        )
+    limits["tripped"] = tripped
+    return extra, limits
 
 
 def make_result(
     out: FloatArray,
+    stats: FloatArray,
     setup: LoopSetup,
-    plant: ThesisPlant,
+    plant: Plant,
     controller: Controller,
     reference: Reference,
     seed: int | None,
 ) -> SimulationResult:
-    """Wrap a recorded trajectory (columns of :mod:`hamlab.sim.kernel`) as a result."""
+    """Wrap a recorded trajectory (columns of the plant's kernel) as a result."""
     info: dict[str, Any] = {
         "plant": plant.kind,
         "preset": plant.params.name,
@@ -220,6 +314,12 @@ def make_result(
         "duration_s": setup.n * setup.sample_period_s,
         "seed": seed,
     }
+    extra: dict[str, FloatArray] = {}
+    limits: dict[str, Any] = {}
+    if isinstance(plant, TwinPlant):
+        extra, limits = _twin_extra_and_limits(out, stats, setup, plant)
+        for message in limits["tripped"]:
+            warnings.warn(f"twin: {message}", LimitWarning, stacklevel=3)
     return SimulationResult(
         time_s=setup.time_s,
         reference_rad=setup.ref[:, 0].copy(),
@@ -233,8 +333,15 @@ def make_result(
         input_applied=out[:, kernel.C_U_APP].copy(),
         stop_contact=out[:, kernel.C_CONTACT] > 0.5,
         transient_s=setup.transient_s,
+        input_unit=plant.input_unit,
+        extra=extra,
+        limits=limits,
         info=info,
     )
+
+
+class LimitWarning(UserWarning):
+    """A rig limit (pressure rating, stroke, holding force, duty cycle) was exceeded."""
 
 
 # --------------------------------------------------------------------------------------
@@ -350,7 +457,7 @@ def simulate_batch(
     seeds = (
         np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
     )
-    lo, hi = plant.input_limits_n
+    lo, hi = plant.input_limits
     stats = np.empty((P.shape[0], kernel.N_STATS))
     show = sys.stderr.isatty() if progress is None else progress
     with tqdm(
