@@ -13,6 +13,9 @@ ratios compare like with like on this machine.
 * SciPy: ``solve_ivp`` (RK45, rtol 1e-6) on the same continuous closed loop.
 * batch: 10,000 plant variants (load mass and each K coefficient scaled ±30 %, seeded)
   simulated on all cores with :func:`hamlab.sim.simulate_batch`.
+* twin: the rig twin (issue 3) under the backstepping cascade, same reference, 1 ms; its
+  baseline is the same closed loop with SciPy's ``solve_ivp`` (DOP853) integrating the
+  twin over each 1 ms hold interval in plain Python (the tests' reference loop).
 * compile: the first call in a fresh process with an empty numba cache (cold), and with
   the cache that run left behind (cached).
 
@@ -29,15 +32,17 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from hamlab import load_preset
-from hamlab.control import Backstepping, backstepping_law
-from hamlab.plant import ThesisPlant, thesis
+from hamlab.control import Backstepping, backstepping_law, make_controller
+from hamlab.plant import ThesisPlant, TwinPlant, thesis
 from hamlab.sim import Sine, simulate, simulate_batch, thesis_variants
+from hamlab.sim.reference_loop import simulate_python
 
 DURATION_S = 20.0
 SINE = Sine(0.1, np.deg2rad(20.0))
@@ -157,6 +162,24 @@ def main() -> None:
     pc_s, pc_theta = bench_python_control(plant, ctrl, args.baseline_repeats)
     sp_s, sp_theta = bench_scipy(plant, ctrl, args.baseline_repeats)
 
+    twin = TwinPlant(rig)
+    twin_ctrl = make_controller("backstepping", rig, "twin")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the twin reports its rod reaching its stroke end
+        twin_s, twin_res = _median_time(
+            lambda: simulate(twin, twin_ctrl, SINE, duration_s=DURATION_S), args.repeats
+        )
+        t0 = time.perf_counter()
+        twin_ref = simulate_python(
+            twin,
+            make_controller("backstepping", rig, "twin"),
+            SINE,
+            duration_s=DURATION_S,
+            integrator="solve_ivp",
+            rtol=1e-8,
+        )
+        twin_baseline_s = time.perf_counter() - t0
+
     ideal = load_preset("thesis", sensor={"bits": 32, "velocity": "true"})
     res_ideal = simulate(ThesisPlant(ideal), ctrl, SINE, duration_s=DURATION_S)
 
@@ -191,6 +214,12 @@ def main() -> None:
             np.degrees(np.max(np.abs(res_ideal.theta_rad - sp_theta)))
         ),
         "hamlab_max_error_deg": res.metrics.max_error_deg,
+        "twin_s": twin_s,
+        "twin_baseline_s": twin_baseline_s,
+        "twin_baseline_over_twin": twin_baseline_s / twin_s,
+        "twin_max_abs_diff_vs_baseline_deg": float(
+            np.degrees(np.max(np.abs(twin_res.theta_rad - twin_ref.theta_rad)))
+        ),
     }
     if not args.no_compile:
         out.update(bench_compile())
@@ -213,6 +242,11 @@ def main() -> None:
         f"{out['max_abs_diff_vs_python_control_deg']:.3g}°, scipy "
         f"{out['max_abs_diff_vs_scipy_deg']:.3g}°; with an ideal sensor "
         f"{out['max_abs_diff_ideal_sensor_vs_scipy_deg']:.3g}° (the 1 ms ZOH alone)"
+    )
+    print(
+        f"  twin (cascade)  {1e3 * twin_s:9.2f} ms   baseline solve_ivp per hold interval "
+        f"{twin_baseline_s:.2f} s (x{out['twin_baseline_over_twin']:.0f}), max |Δθ| "
+        f"{out['twin_max_abs_diff_vs_baseline_deg']:.2g}°"
     )
     if "compile_cold_s" in out:
         print(

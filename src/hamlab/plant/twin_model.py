@@ -118,9 +118,7 @@ def muscle_dvdl_m2(length_m: float, p: FloatArray) -> float:
 
 
 @jit
-def motion_volumes_m3(theta: float, x_a: float, p: FloatArray) -> tuple[float, float]:
-    """V_motion of the biceps and triceps lines: cylinder chamber + tube + muscle."""
-    xm = p[I_R] * math.sin(theta)
+def _motion_volumes_at(xm: float, x_a: float, p: FloatArray) -> tuple[float, float]:
     s = p[I_RATIO] * (x_a - p[I_XMID])
     vb = p[I_VCYLMID] - p[I_ACYL] * s + p[I_VTUBE] + muscle_oil_volume_m3(p[I_LMID] - xm, p)
     vt = p[I_VCYLMID] + p[I_ACYL] * s + p[I_VTUBE] + muscle_oil_volume_m3(p[I_LMID] + xm, p)
@@ -128,16 +126,26 @@ def motion_volumes_m3(theta: float, x_a: float, p: FloatArray) -> tuple[float, f
 
 
 @jit
-def contractile_forces_n(
-    theta: float, p_b: float, p_t: float, p: FloatArray
-) -> tuple[float, float]:
-    """(F_cb, F_ct): the muscles' contractile forces from their line pressures."""
-    xm = p[I_R] * math.sin(theta)
+def motion_volumes_m3(theta: float, x_a: float, p: FloatArray) -> tuple[float, float]:
+    """V_motion of the biceps and triceps lines: cylinder chamber + tube + muscle."""
+    return _motion_volumes_at(p[I_R] * math.sin(theta), x_a, p)
+
+
+@jit
+def _contractile_at(xm: float, p_b: float, p_t: float, p: FloatArray) -> tuple[float, float]:
     lb = p[I_LMID] - xm
     lt = p[I_LMID] + xm
     fb = max(p_b, 0.0) * force_per_pa_m2((p[I_L0] - lb) / p[I_L0], p)
     ft = max(p_t, 0.0) * force_per_pa_m2((p[I_L0] - lt) / p[I_L0], p)
     return fb, ft
+
+
+@jit
+def contractile_forces_n(
+    theta: float, p_b: float, p_t: float, p: FloatArray
+) -> tuple[float, float]:
+    """(F_cb, F_ct): the muscles' contractile forces from their line pressures."""
+    return _contractile_at(p[I_R] * math.sin(theta), p_b, p_t, p)
 
 
 @jit
@@ -169,7 +177,7 @@ def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     r = p[I_R]
     xm = r * s_th
     vm = r * c_th * w
-    fcb, fct = contractile_forces_n(th, pb, pt, p)
+    fcb, fct = _contractile_at(xm, pb, pt, p)
     fb = fcb + passive_force_n(xm, vm, p)
     ft = fct + passive_force_n(-xm, -vm, p)
     torque = -p[I_W] * _SQRT_HALF * (s_th + c_th) + (fb - ft) * r * c_th
@@ -189,7 +197,7 @@ def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     sdot = p[I_RATIO] * dxa
     lb = p[I_LMID] - xm
     lt = p[I_LMID] + xm
-    vb_motion, vt_motion = motion_volumes_m3(th, xa, p)
+    vb_motion, vt_motion = _motion_volumes_at(xm, xa, p)
     dvb = -p[I_ACYL] * sdot - muscle_dvdl_m2(lb, p) * vm
     dvt = p[I_ACYL] * sdot + muscle_dvdl_m2(lt, p) * vm
     cb = line_compliance_m3_per_pa(
