@@ -70,9 +70,7 @@ def _closed_loop_rhs(plant: ThesisPlant, ctrl: Backstepping) -> Callable[..., np
     return rhs
 
 
-def bench_python_control(
-    plant: ThesisPlant, ctrl: Backstepping, repeats: int
-) -> tuple[float, np.ndarray]:
+def bench_python_control(plant: ThesisPlant, ctrl: Backstepping, repeats: int) -> tuple[float, np.ndarray]:
     import control as ct
 
     rhs = _closed_loop_rhs(plant, ctrl)
@@ -156,9 +154,7 @@ def main() -> None:
     plant = ThesisPlant(rig)
     ctrl = Backstepping.from_params(rig)
 
-    hamlab_s, res = _median_time(
-        lambda: simulate(plant, ctrl, SINE, duration_s=DURATION_S), args.repeats
-    )
+    hamlab_s, res = _median_time(lambda: simulate(plant, ctrl, SINE, duration_s=DURATION_S), args.repeats)
     pc_s, pc_theta = bench_python_control(plant, ctrl, args.baseline_repeats)
     sp_s, sp_theta = bench_scipy(plant, ctrl, args.baseline_repeats)
 
@@ -186,9 +182,7 @@ def main() -> None:
     variants, _ = thesis_variants(rig, args.variants, seed=0)
     simulate_batch(plant, ctrl, SINE, variants[:4], duration_s=DURATION_S, progress=False)
     t0 = time.perf_counter()
-    batch = simulate_batch(
-        plant, ctrl, SINE, variants, duration_s=DURATION_S, progress=not args.json
-    )
+    batch = simulate_batch(plant, ctrl, SINE, variants, duration_s=DURATION_S, progress=not args.json)
     batch_s = time.perf_counter() - t0
 
     out: dict[str, Any] = {
@@ -206,9 +200,7 @@ def main() -> None:
         "batch_max_error_deg_quantiles": {
             q: float(np.quantile(batch.max_error_deg, float(q))) for q in ("0.05", "0.5", "0.95")
         },
-        "max_abs_diff_vs_python_control_deg": float(
-            np.degrees(np.max(np.abs(res.theta_rad - pc_theta[0])))
-        ),
+        "max_abs_diff_vs_python_control_deg": float(np.degrees(np.max(np.abs(res.theta_rad - pc_theta[0])))),
         "max_abs_diff_vs_scipy_deg": float(np.degrees(np.max(np.abs(res.theta_rad - sp_theta)))),
         "max_abs_diff_ideal_sensor_vs_scipy_deg": float(
             np.degrees(np.max(np.abs(res_ideal.theta_rad - sp_theta)))
@@ -228,9 +220,7 @@ def main() -> None:
         return
     print(out["case"])
     print(f"  hamlab          {1e3 * hamlab_s:9.2f} ms   (median of {args.repeats})")
-    print(
-        f"  python-control  {1e3 * pc_s:9.2f} ms   x{out['python_control_over_hamlab']:.0f} hamlab"
-    )
+    print(f"  python-control  {1e3 * pc_s:9.2f} ms   x{out['python_control_over_hamlab']:.0f} hamlab")
     print(f"  scipy solve_ivp {1e3 * sp_s:9.2f} ms   x{out['scipy_over_hamlab']:.0f} hamlab")
     print(
         f"  batch of {args.variants}: {batch_s:.2f} s on {out['batch_threads']} threads "

@@ -31,15 +31,10 @@ def test_track_json_is_one_object_with_the_promised_keys(
     assert data["max_error_deg"] < 0.1
     assert data["max_error_pct_of_range"] == pytest.approx(100 * data["max_error_deg"] / 40.0)
     assert Path(data["csv"]).is_file() and Path(data["png"]).is_file()
-    assert (
-        json.loads((tmp_path / "metrics.json").read_text())["max_error_deg"]
-        == data["max_error_deg"]
-    )
+    assert json.loads((tmp_path / "metrics.json").read_text())["max_error_deg"] == data["max_error_deg"]
 
 
-def test_track_pid_step_and_csv_reference(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_track_pid_step_and_csv_reference(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run(
         [
             "track",

@@ -49,9 +49,7 @@ def test_backstepping_gain_must_exceed_one(gain: float) -> None:
         Backstepping(gain=gain, sample_period_s=0.001)
 
 
-def _v2_run(
-    ideal_rig: RigParams, ts: float, x0: list[float]
-) -> tuple[np.ndarray, np.ndarray, float]:
+def _v2_run(ideal_rig: RigParams, ts: float, x0: list[float]) -> tuple[np.ndarray, np.ndarray, float]:
     from hamlab import load_preset
 
     rig = load_preset(
@@ -67,9 +65,7 @@ def _v2_run(
         initial_state=x0,
         transient_s=10.0,
     )
-    v2 = lyapunov_v2(
-        res.theta_rad, res.omega_rad_per_s, res.reference_rad, res.reference_rate_rad_per_s
-    )
+    v2 = lyapunov_v2(res.theta_rad, res.omega_rad_per_s, res.reference_rad, res.reference_rate_rad_per_s)
     return res.time_s, v2, res.metrics.max_error_deg
 
 
@@ -132,9 +128,7 @@ def test_pid_derivative_is_filtered_and_on_measurement() -> None:
     # A reference step gives no derivative kick.
     assert p.step(0.0, Measurement(0.0, 0.0), ReferenceSample(1.0)) == 0.0
     # A measurement ramp of slope 3 rad/s: the filtered derivative settles at −kd·3.
-    outs = [
-        p.step(ts * k, Measurement(3.0 * ts * k, 0.0), ReferenceSample(1.0)) for k in range(1, 2000)
-    ]
+    outs = [p.step(ts * k, Measurement(3.0 * ts * k, 0.0), ReferenceSample(1.0)) for k in range(1, 2000)]
     assert outs[-1] == pytest.approx(-kd * 3.0, rel=1e-6)
     # ... through a first-order lag of time constant tf: 63 % after tf.
     assert outs[round(tf / ts) - 1] == pytest.approx(-kd * 3.0 * (1 - math.exp(-1)), rel=0.03)

@@ -19,9 +19,7 @@ from hamlab.muscle import (
 )
 from hamlab.params import BraidGeometry, RigParams
 
-GEOM = BraidGeometry(
-    rest_length_m=0.127, rest_diameter_m=0.00635, braid_angle_rad=math.radians(25.0)
-)
+GEOM = BraidGeometry(rest_length_m=0.127, rest_diameter_m=0.00635, braid_angle_rad=math.radians(25.0))
 
 
 def test_braid_geometry_is_self_consistent() -> None:
@@ -72,9 +70,7 @@ def test_zero_force_at_maximum_contraction() -> None:
     assert Braid.from_rest(GEOM).max_contraction == pytest.approx(eps_max)
     assert float(chou_hannaford_force_n(1e6, eps_max, 0.00635, a0)) == pytest.approx(0.0, abs=1e-9)
     # Tondu–Lopez: k rescales the contraction, leaving the force at ε = 0 unchanged.
-    assert float(tondu_lopez_force_n(1e6, eps_max / 1.25, 0.00635, a0, 1.25)) == pytest.approx(
-        0.0, abs=1e-9
-    )
+    assert float(tondu_lopez_force_n(1e6, eps_max / 1.25, 0.00635, a0, 1.25)) == pytest.approx(0.0, abs=1e-9)
     assert float(tondu_lopez_force_n(1e6, 0.0, 0.00635, a0, 1.25)) == pytest.approx(
         float(chou_hannaford_force_n(1e6, 0.0, 0.00635, a0))
     )

@@ -39,9 +39,7 @@ def test_stiffness_si_coefficients_are_the_thesis_fit_in_inches_and_lbf(rig: Rig
     k = rig.muscle.stiffness_inflation
     for x_in in np.linspace(0.0, 1.0, 11):
         thesis_lbf_per_in = 0.8614 * x_in**2 - 2.483 * x_in + 3.1702
-        assert k(x_in * INCH_M) == pytest.approx(
-            thesis_lbf_per_in * LBF_PER_IN_TO_N_PER_M, rel=1e-12
-        )
+        assert k(x_in * INCH_M) == pytest.approx(thesis_lbf_per_in * LBF_PER_IN_TO_N_PER_M, rel=1e-12)
 
 
 def test_consequences_of_the_unit_choice(rig: RigParams) -> None:
@@ -51,9 +49,7 @@ def test_consequences_of_the_unit_choice(rig: RigParams) -> None:
     theta = np.linspace(rig.joint.angle_min_rad, rig.joint.angle_max_rad, 181)
     r = rig.joint.muscle_moment_arm_m
     x = r * np.sin(theta)
-    k_sum = np.array(
-        [rig.muscle.stiffness_inflation(v) + rig.muscle.stiffness_deflation(v) for v in x]
-    )
+    k_sum = np.array([rig.muscle.stiffness_inflation(v) + rig.muscle.stiffness_deflation(v) for v in x])
     assert np.all(k_sum > 0)
     spring_torque = r**2 * k_sum * np.sin(theta) * np.cos(theta)
     assert np.max(np.abs(spring_torque)) < 0.06 * rig.joint.gravity_torque_n_m

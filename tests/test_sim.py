@@ -173,16 +173,12 @@ def test_sine_and_step_derivatives_are_exact() -> None:
 def test_csv_reference_recovers_derivatives(tmp_path: Path) -> None:
     t = np.arange(0, 20.0001, 0.01)
     f = tmp_path / "ref.csv"
-    pd.DataFrame({"time_s": t, "angle_deg": 20 * np.sin(2 * np.pi * 0.1 * t)}).to_csv(
-        f, index=False
-    )
+    pd.DataFrame({"time_s": t, "angle_deg": 20 * np.sin(2 * np.pi * 0.1 * t)}).to_csv(f, index=False)
     f.write_text("# recorded on the rig\n" + f.read_text())
     ref = CsvReference.from_csv(f)
     exact = Sine(0.1, math.radians(20.0))
     tt = np.linspace(1, 19, 500)
-    for got, want, tol in zip(
-        ref.evaluate(tt), exact.evaluate(tt), (1e-6, 1e-4, 1e-3), strict=True
-    ):
+    for got, want, tol in zip(ref.evaluate(tt), exact.evaluate(tt), (1e-6, 1e-4, 1e-3), strict=True):
         np.testing.assert_allclose(got, want, atol=tol)
     a, r, _ = ref.evaluate(np.array([25.0]))
     assert r[0] == 0.0 and a[0] == pytest.approx(exact.evaluate(20.0)[0], abs=1e-6)

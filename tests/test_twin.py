@@ -75,12 +75,8 @@ def test_pushing_raises_biceps_and_lowers_triceps_pressure(twin: TwinPlant) -> N
     push = _open_loop(6.0, 0.3, twin)
     pull = _open_loop(-6.0, 0.3, twin)
     pb0, pt0 = rest[4], rest[5]
-    assert (
-        push.extra["biceps_pressure_pa"][-1] > pb0 and push.extra["triceps_pressure_pa"][-1] < pt0
-    )
-    assert (
-        pull.extra["biceps_pressure_pa"][-1] < pb0 and pull.extra["triceps_pressure_pa"][-1] > pt0
-    )
+    assert push.extra["biceps_pressure_pa"][-1] > pb0 and push.extra["triceps_pressure_pa"][-1] < pt0
+    assert pull.extra["biceps_pressure_pa"][-1] < pb0 and pull.extra["triceps_pressure_pa"][-1] > pt0
     assert push.theta_rad[-1] > 0 > pull.theta_rad[-1]  # pushing flexes, pulling extends
 
 
@@ -131,25 +127,12 @@ def _independent_static_solution(rig: RigParams, rod_m: float) -> np.ndarray:
         res = []
         for p, side, o in ((pb, 1, oil0[0]), (pt, -1, oil0[1])):
             res.append(
-                (
-                    container(theta, rod_m, p, side)
-                    - fluid_other_than_oil(p)
-                    - o * math.exp(-p / beta_o)
-                )
-                * 1e6
+                (container(theta, rod_m, p, side) - fluid_other_than_oil(p) - o * math.exp(-p / beta_o)) * 1e6
             )
         x = r * math.sin(theta)
-        f_b = (
-            pb * float(braid.volume_per_contraction_m3_per_m(l_mid - x))
-            - m.stiffness_deflation(x) * x
-        )
-        f_t = pt * float(braid.volume_per_contraction_m3_per_m(l_mid + x)) - m.stiffness_deflation(
-            -x
-        ) * (-x)
-        res.append(
-            -j.gravity_torque_n_m * math.sin(math.pi / 4 + theta)
-            + (f_b - f_t) * r * math.cos(theta)
-        )
+        f_b = pb * float(braid.volume_per_contraction_m3_per_m(l_mid - x)) - m.stiffness_deflation(x) * x
+        f_t = pt * float(braid.volume_per_contraction_m3_per_m(l_mid + x)) - m.stiffness_deflation(-x) * (-x)
+        res.append(-j.gravity_torque_n_m * math.sin(math.pi / 4 + theta) + (f_b - f_t) * r * math.cos(theta))
         return res
 
     z = fsolve(equations, [0.0, pb0 / 1e6, pt0 / 1e6], xtol=1e-13)
@@ -197,9 +180,7 @@ def test_limits_trip_cleanly_and_appear_in_the_result(twin: TwinPlant) -> None:
     assert long.limits["duty_budget_min_s"] < 0
 
 
-def test_backstepping_and_pid_track_the_thesis_sine_pid_worse(
-    rig: RigParams, twin: TwinPlant
-) -> None:
+def test_backstepping_and_pid_track_the_thesis_sine_pid_worse(rig: RigParams, twin: TwinPlant) -> None:
     """0.1 Hz, ±20°: the bottom of the sine is the twin's workspace edge (−19°), where the
     rod briefly reaches the end of its stroke; both runs report it."""
     errs = {}
@@ -214,19 +195,13 @@ def test_backstepping_and_pid_track_the_thesis_sine_pid_worse(
 
 
 @pytest.mark.parametrize("name", ["backstepping", "pid"])
-def test_compiled_twin_loop_equals_the_python_loop(
-    rig: RigParams, twin: TwinPlant, name: str
-) -> None:
+def test_compiled_twin_loop_equals_the_python_loop(rig: RigParams, twin: TwinPlant, name: str) -> None:
     sine = Sine(0.2, math.radians(15.0))
     fast = simulate(twin, make_controller(name, rig, "twin"), sine, duration_s=1.5, transient_s=0.0)
-    slow = simulate_python(
-        twin, make_controller(name, rig, "twin"), sine, duration_s=1.5, transient_s=0.0
-    )
+    slow = simulate_python(twin, make_controller(name, rig, "twin"), sine, duration_s=1.5, transient_s=0.0)
     for key in ("theta_rad", "input_command", "input_applied"):
         np.testing.assert_allclose(getattr(fast, key), getattr(slow, key), rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(
-        fast.extra["biceps_pressure_pa"], slow.extra["biceps_pressure_pa"], rtol=1e-9
-    )
+    np.testing.assert_allclose(fast.extra["biceps_pressure_pa"], slow.extra["biceps_pressure_pa"], rtol=1e-9)
     ivp = simulate_python(
         twin,
         make_controller(name, rig, "twin"),
@@ -252,12 +227,8 @@ def test_workspace_is_what_the_volume_and_pressure_budgets_allow(twin: TwinPlant
 def test_cli_twin(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["twin", "info", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert {"angle_min_deg", "angle_max_deg", "u_min_n", "u_max_n", "precharge_biceps_pa"} <= set(
-        info
-    )
-    assert (
-        main(["track", "--plant", "twin", "--json", "--duration", "12", "--amplitude", "10"]) == 0
-    )
+    assert {"angle_min_deg", "angle_max_deg", "u_min_n", "u_max_n", "precharge_biceps_pa"} <= set(info)
+    assert main(["track", "--plant", "twin", "--json", "--duration", "12", "--amplitude", "10"]) == 0
     out = capsys.readouterr()
     data = json.loads(out.out)
     assert data["plant"] == "twin" and data["input_unit"] == "V"

@@ -250,9 +250,7 @@ def track(
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LimitWarning)
-        result = simulate(
-            the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient
-        )
+        result = simulate(the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient)
     for w in caught:
         click.echo(f"hamlab: warning: {w.message}", err=True)
     summary = result.summary()
@@ -297,9 +295,7 @@ def presets(name: str | None) -> None:
         return
     if name not in names:
         raise ConfigError(f"preset {name!r} is not built in (available: {', '.join(names)})")
-    click.echo(
-        (resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False
-    )
+    click.echo((resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False)
 
 
 @cli.group()
@@ -353,6 +349,16 @@ def twin_info(preset: str, as_json: bool) -> None:
         f"{data['effective_bulk_modulus_biceps_pa'] / 1e6:.0f} MPa, triceps line "
         f"{data['effective_bulk_modulus_triceps_pa'] / 1e6:.0f} MPa"
     )
+
+
+def _register() -> None:
+    from hamlab.cli_sysid import calibrate, characterize, identify
+
+    for command in (identify, characterize, calibrate):
+        cli.add_command(command)
+
+
+_register()
 
 
 def main(argv: list[str] | None = None) -> int:

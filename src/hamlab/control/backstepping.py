@@ -97,6 +97,4 @@ class Backstepping(Controller):
         )
 
     def kernel_spec(self) -> KernelSpec:
-        return KernelSpec(
-            KIND_BACKSTEPPING, np.array([self.gain]), np.zeros(1), self._packed_model.copy()
-        )
+        return KernelSpec(KIND_BACKSTEPPING, np.array([self.gain]), np.zeros(1), self._packed_model.copy())

@@ -76,9 +76,7 @@ class Controller(abc.ABC):
         """The compiled loop's description of this controller (fresh initial state)."""
         raise NotImplementedError(f"{type(self).__name__} cannot run in the compiled simulator")
 
-    def bumpless_start(
-        self, output: float, measurement: Measurement, reference: ReferenceSample
-    ) -> None:
+    def bumpless_start(self, output: float, measurement: Measurement, reference: ReferenceSample) -> None:
         """Start so that the first output equals ``output`` (no bump). Default: nothing.
 
         Stateless controllers have nothing to initialise; PID sets its integrator.

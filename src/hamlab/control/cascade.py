@@ -91,9 +91,7 @@ class TwinBackstepping(Controller):
         b = params.controller.backstepping
         super().__init__(b.sample_period_s)
         if not b.gain > 1.0:
-            raise ConfigError(
-                f"backstepping gain N = {b.gain!r} is invalid: eq. (4.18) needs N > 1"
-            )
+            raise ConfigError(f"backstepping gain N = {b.gain!r} is invalid: eq. (4.18) needs N > 1")
         self.params = params
         self.model = model if model is not None else params
         act = params.twin.actuator
@@ -135,9 +133,7 @@ class TwinBackstepping(Controller):
 
     def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
         if math.isnan(measurement.rod_position_m) and self._cp[K_MODE] == 0.0:
-            raise ConfigError(
-                "the twin cascade needs the rod position (Measurement.rod_position_m)"
-            )
+            raise ConfigError("the twin cascade needs the rod position (Measurement.rod_position_m)")
         return float(
             cascade_step(
                 self._cp,

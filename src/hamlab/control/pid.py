@@ -92,9 +92,7 @@ class PID(Controller):
         super().__init__(sample_period_s)
         for field, value in (("kp", kp), ("ki", ki), ("kd", kd)):
             if not (np.isfinite(value) and value >= 0):
-                raise ConfigError(
-                    f"PID {field} = {value!r} is invalid: expected a finite number >= 0"
-                )
+                raise ConfigError(f"PID {field} = {value!r} is invalid: expected a finite number >= 0")
         if not derivative_filter_s > 0:
             raise ConfigError(f"PID derivative_filter_s = {derivative_filter_s!r} must be > 0")
         if not tracking_time_s > 0:
@@ -102,9 +100,7 @@ class PID(Controller):
         if not output_min < output_max:
             raise ConfigError(f"PID output_min ({output_min}) must be < output_max ({output_max})")
         if anti_windup not in _AW_CODES:
-            raise ConfigError(
-                f"PID anti_windup = {anti_windup!r}: expected one of {', '.join(_AW_CODES)}"
-            )
+            raise ConfigError(f"PID anti_windup = {anti_windup!r}: expected one of {', '.join(_AW_CODES)}")
         if action not in ("direct", "reverse"):
             raise ConfigError(f"PID action = {action!r}: expected 'direct' or 'reverse'")
         self.kp, self.ki, self.kd = (
@@ -161,15 +157,11 @@ class PID(Controller):
         self._state[:] = 0.0
         self._t_prev = None
 
-    def bumpless_start(
-        self, output: float, measurement: Measurement, reference: ReferenceSample
-    ) -> None:
+    def bumpless_start(self, output: float, measurement: Measurement, reference: ReferenceSample) -> None:
         """Reset so that the next step, at this measurement and reference, outputs ``output``."""
         self.reset()
         sign = self._params[P_SIGN]
-        self._state[S_INT] = float(output) - self.kp * sign * (
-            reference.angle_rad - measurement.theta_rad
-        )
+        self._state[S_INT] = float(output) - self.kp * sign * (reference.angle_rad - measurement.theta_rad)
         self._state[S_YPREV] = measurement.theta_rad
         self._state[S_INIT] = 1.0
 
@@ -184,9 +176,7 @@ class PID(Controller):
                     f"PID step at t_s = {t_s!r}: time must increase (last step at {self._t_prev!r})"
                 )
         self._t_prev = t_s
-        return float(
-            pid_step(self._params, self._state, reference.angle_rad, measurement.theta_rad, dt)
-        )
+        return float(pid_step(self._params, self._state, reference.angle_rad, measurement.theta_rad, dt))
 
     def kernel_spec(self) -> KernelSpec:
         return KernelSpec(KIND_PID, self._params.copy(), self._state.copy(), np.zeros(1))

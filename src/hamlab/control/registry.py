@@ -41,11 +41,7 @@ def make_controller(name: str, params: RigParams, plant_kind: str = "thesis") ->
     if plant_kind not in ("thesis", "twin"):
         raise ConfigError(f"plant {plant_kind!r} is unknown; expected 'thesis' or 'twin'")
     if name == "backstepping":
-        return (
-            Backstepping.from_params(params) if plant_kind == "thesis" else TwinBackstepping(params)
-        )
+        return Backstepping.from_params(params) if plant_kind == "thesis" else TwinBackstepping(params)
     if name == "pid":
         return PID.from_params(params) if plant_kind == "thesis" else twin_pid(params)
-    raise ConfigError(
-        f"controller {name!r} is unknown; expected one of {', '.join(CONTROLLER_NAMES)}"
-    )
+    raise ConfigError(f"controller {name!r} is unknown; expected one of {', '.join(CONTROLLER_NAMES)}")

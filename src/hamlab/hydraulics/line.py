@@ -53,9 +53,7 @@ def oil_volume_at_zero_gauge_m3(
     p_atm_pa: float,
 ) -> float:
     """V_oil0 = V_oil(p) e^(p/β_o): the line's oil mass, as a volume at zero gauge."""
-    v_oil = (
-        v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - air_volume_m3(p_pa, v_air0_m3, p_atm_pa)
-    )
+    v_oil = v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - air_volume_m3(p_pa, v_air0_m3, p_atm_pa)
     return v_oil * math.exp(p_pa / beta_oil_pa)
 
 
@@ -98,11 +96,7 @@ def line_pressure_pa(
         pa = _abs_pressure(p, p_atm_pa)
         e = math.exp(-p / beta_oil_pa)
         g = v_motion_m3 + v_tube0_m3 * p / beta_tube_pa - v_oil0_m3 * e - v_air0_m3 * p_atm_pa / pa
-        dg = (
-            v_tube0_m3 / beta_tube_pa
-            + v_oil0_m3 * e / beta_oil_pa
-            + v_air0_m3 * p_atm_pa / (pa * pa)
-        )
+        dg = v_tube0_m3 / beta_tube_pa + v_oil0_m3 * e / beta_oil_pa + v_air0_m3 * p_atm_pa / (pa * pa)
         step = g / dg
         p_new = p - step
         if p_new < -0.999 * p_atm_pa:

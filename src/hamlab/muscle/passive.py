@@ -54,10 +54,7 @@ class PassiveElement:
         inflation), which is how the hanging-mass tests distinguish the two phases.
         """
         infl = v_m_per_s >= 0.0 if inflating is None else inflating
-        return (
-            -self.damping_n_s_per_m(v_m_per_s, infl) * v_m_per_s
-            - self.stiffness_n_per_m(x_m, infl) * x_m
-        )
+        return -self.damping_n_s_per_m(v_m_per_s, infl) * v_m_per_s - self.stiffness_n_per_m(x_m, infl) * x_m
 
 
 def hanging_mass_dynamics(

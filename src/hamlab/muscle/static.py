@@ -29,9 +29,7 @@ ArrayLike = float | FloatArray
 StaticLaw = Literal["schulte", "chou-hannaford", "tondu-lopez"]
 
 
-def schulte_force_n(
-    pressure_pa: ArrayLike, braid_angle_rad: ArrayLike, diameter_90_m: float
-) -> ArrayLike:
+def schulte_force_n(pressure_pa: ArrayLike, braid_angle_rad: ArrayLike, diameter_90_m: float) -> ArrayLike:
     """Eq. (3.1): F = π D² P / 4 · (3 cos²λ − 1), with D = D0/sin α0 (see module doc)."""
     return (
         math.pi
@@ -65,11 +63,7 @@ def tondu_lopez_force_n(
     a = 3.0 / math.tan(braid_angle_rad) ** 2
     b = 1.0 / math.sin(braid_angle_rad) ** 2
     eps = np.asarray(contraction)
-    return (
-        np.asarray(pressure_pa)
-        * (math.pi * rest_diameter_m**2 / 4.0)
-        * (a * (1.0 - k * eps) ** 2 - b)
-    )
+    return np.asarray(pressure_pa) * (math.pi * rest_diameter_m**2 / 4.0) * (a * (1.0 - k * eps) ** 2 - b)
 
 
 def contraction_of(length_m: ArrayLike, rest_length_m: float) -> ArrayLike:
@@ -110,7 +104,6 @@ def contractile_force(
         from hamlab.errors import ConfigError
 
         raise ConfigError(
-            f"static law {law!r} is unknown; expected one of 'schulte', 'chou-hannaford', "
-            "'tondu-lopez'"
+            f"static law {law!r} is unknown; expected one of 'schulte', 'chou-hannaford', 'tondu-lopez'"
         )
     return np.asarray(np.maximum(f, 0.0), dtype=float)

@@ -61,9 +61,7 @@ class DampingPolynomial(_Params):
         return self
 
     def __call__(self, v_m_per_s: float) -> float:
-        return self.b0_n_s_per_m + v_m_per_s * (
-            self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3
-        )
+        return self.b0_n_s_per_m + v_m_per_s * (self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3)
 
     def coefficients(self) -> tuple[float, float, float]:
         """(b0, b1, b2), ascending powers."""
@@ -123,8 +121,7 @@ class JointParams(_Params):
     def _ordered(self) -> Self:
         if not self.angle_min_rad < self.angle_max_rad:
             raise ValueError(
-                f"angle_min_rad ({self.angle_min_rad}) must be < angle_max_rad "
-                f"({self.angle_max_rad})"
+                f"angle_min_rad ({self.angle_min_rad}) must be < angle_max_rad ({self.angle_max_rad})"
             )
         return self
 
@@ -154,9 +151,7 @@ class InputLimits(_Params):
     @model_validator(mode="after")
     def _ordered(self) -> Self:
         if not self.input_min_n < self.input_max_n:
-            raise ValueError(
-                f"input_min_n ({self.input_min_n}) must be < input_max_n ({self.input_max_n})"
-            )
+            raise ValueError(f"input_min_n ({self.input_min_n}) must be < input_max_n ({self.input_max_n})")
         return self
 
 
@@ -274,9 +269,7 @@ class RigParams(_Params):
             )
         g = self.muscle.geometry
         eps_max = 1.0 - 1.0 / (math.sqrt(3.0) * math.cos(g.braid_angle_rad))
-        swing = r * max(
-            abs(math.sin(self.joint.angle_min_rad)), abs(math.sin(self.joint.angle_max_rad))
-        )
+        swing = r * max(abs(math.sin(self.joint.angle_min_rad)), abs(math.sin(self.joint.angle_max_rad)))
         if tw.mid_contraction + swing / g.rest_length_m >= eps_max:
             raise ValueError(
                 f"twin.mid_contraction = {tw.mid_contraction}: at the joint limits the biceps "

@@ -18,9 +18,7 @@ __all__ = ["available_presets", "load_preset", "merge_overrides"]
 def available_presets() -> list[str]:
     """Names of the built-in presets."""
     folder = resources.files("hamlab.params") / "presets"
-    return sorted(
-        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
-    )
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 def _builtin_dict(name: str) -> dict[str, Any]:
@@ -76,9 +74,7 @@ def load_preset(name_or_path: str | Path = "thesis", **overrides: Any) -> RigPar
             raise ConfigError(f"{text_name}: not a UTF-8 text file") from None
         base_name = user.pop("extends", "thesis")
         if not isinstance(base_name, str):
-            raise ConfigError(
-                f"{text_name}: field 'extends' = {base_name!r} must be a preset name (string)"
-            )
+            raise ConfigError(f"{text_name}: field 'extends' = {base_name!r} must be a preset name (string)")
         data = merge_overrides(_builtin_dict(base_name), user)
         data.setdefault("name", path.stem)
         if "name" not in user:

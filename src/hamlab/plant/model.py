@@ -49,9 +49,7 @@ class ThesisPlant:
     def dynamics(self, t_s: float, x: npt.ArrayLike, u: npt.ArrayLike) -> FloatArray:
         """dx/dt at state ``x`` under input ``u`` (N)."""
         xa = np.asarray(x, dtype=float)
-        return thesis.dynamics(
-            t_s, xa, float(np.asarray(u, dtype=float).reshape(-1)[0]), self.packed
-        )
+        return thesis.dynamics(t_s, xa, float(np.asarray(u, dtype=float).reshape(-1)[0]), self.packed)
 
     def output(self, t_s: float, x: npt.ArrayLike, u: npt.ArrayLike | None = None) -> FloatArray:
         """The measured quantity: the joint angle θ (rad)."""
@@ -121,9 +119,7 @@ class ThesisPlant:
         try:
             import control as ct
         except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError(
-                "to_nlsys needs python-control: pip install 'hamlab[control]'"
-            ) from exc
+            raise ImportError("to_nlsys needs python-control: pip install 'hamlab[control]'") from exc
         packed = self.packed
 
         def updfcn(t: float, x: FloatArray, u: FloatArray, params: dict[str, Any]) -> FloatArray:

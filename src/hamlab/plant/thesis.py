@@ -31,9 +31,7 @@ from hamlab.params.models import RigParams
 FloatArray = npt.NDArray[np.float64]
 
 # Layout of the packed parameter vector.
-I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(
-    13
-)
+I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(13)
 N_PACKED = 13
 _SQRT_HALF = math.sqrt(0.5)
 
@@ -97,9 +95,7 @@ def stop_torque_n_m(theta: float, omega: float, p: FloatArray) -> float:
 @jit
 def acceleration(theta: float, omega: float, u: float, p: FloatArray) -> float:
     """θ̈ of eq. (3.12) plus the end stops."""
-    return float(
-        f2(theta, omega, p) + g2(theta, p) * u + stop_torque_n_m(theta, omega, p) / p[I_INERTIA]
-    )
+    return float(f2(theta, omega, p) + g2(theta, p) * u + stop_torque_n_m(theta, omega, p) / p[I_INERTIA])
 
 
 @jit

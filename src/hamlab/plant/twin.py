@@ -84,11 +84,7 @@ class TwinPlant:
 
     @property
     def input_names(self) -> tuple[str]:
-        return (
-            ("voltage_v",)
-            if self.params.twin.actuator.input_mode == "voltage"
-            else ("rod_target_m",)
-        )
+        return ("voltage_v",) if self.params.twin.actuator.input_mode == "voltage" else ("rod_target_m",)
 
     @property
     def input_unit(self) -> str:
@@ -143,9 +139,7 @@ class TwinPlant:
         del seed
         x0 = self.rest_state() if state is None else np.asarray(state, dtype=float).reshape(-1)
         if x0.shape != (tm.N_TWIN_STATES,) or not np.all(np.isfinite(x0)):
-            raise ConfigError(
-                f"twin state must be 6 finite numbers {self.state_names}, got {x0.tolist()}"
-            )
+            raise ConfigError(f"twin state must be 6 finite numbers {self.state_names}, got {x0.tolist()}")
         self._state = x0.copy()
         return self._state.copy()
 
@@ -190,9 +184,7 @@ class TwinPlant:
         )
 
     # -- statics ----------------------------------------------------------------------
-    def static_torque_n_m(
-        self, theta_rad: float, rod_position_m: float
-    ) -> tuple[float, float, float]:
+    def static_torque_n_m(self, theta_rad: float, rod_position_m: float) -> tuple[float, float, float]:
         """Net joint torque at rest at (θ, x_a), and the two line pressures there."""
         p = self.packed
         pb, pt = tm.static_pressures_pa(theta_rad, rod_position_m, p, 1e6, 3e5)

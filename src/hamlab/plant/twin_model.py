@@ -141,9 +141,7 @@ def _contractile_at(xm: float, p_b: float, p_t: float, p: FloatArray) -> tuple[f
 
 
 @jit
-def contractile_forces_n(
-    theta: float, p_b: float, p_t: float, p: FloatArray
-) -> tuple[float, float]:
+def contractile_forces_n(theta: float, p_b: float, p_t: float, p: FloatArray) -> tuple[float, float]:
     """(F_cb, F_ct): the muscles' contractile forces from their line pressures."""
     return _contractile_at(p[I_R] * math.sin(theta), p_b, p_t, p)
 
@@ -200,12 +198,8 @@ def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     vb_motion, vt_motion = _motion_volumes_at(xm, xa, p)
     dvb = -p[I_ACYL] * sdot - muscle_dvdl_m2(lb, p) * vm
     dvt = p[I_ACYL] * sdot + muscle_dvdl_m2(lt, p) * vm
-    cb = line_compliance_m3_per_pa(
-        pb, vb_motion, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM]
-    )
-    ct = line_compliance_m3_per_pa(
-        pt, vt_motion, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM]
-    )
+    cb = line_compliance_m3_per_pa(pb, vb_motion, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM])
+    ct = line_compliance_m3_per_pa(pt, vt_motion, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM])
     dy[0] = w
     dy[1] = torque / p[I_I]
     dy[2] = dxa
@@ -236,12 +230,8 @@ def twin_rk4_step(y: FloatArray, u: float, dt: float, p: FloatArray, ws: FloatAr
 def oil_volumes_at_zero_gauge_m3(y: FloatArray, p: FloatArray) -> tuple[float, float]:
     """Each line's oil mass (as volume at zero gauge): constant in a closed line."""
     vb, vt = motion_volumes_m3(y[0], y[2], p)
-    ob = oil_volume_at_zero_gauge_m3(
-        y[4], vb, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM]
-    )
-    ot = oil_volume_at_zero_gauge_m3(
-        y[5], vt, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM]
-    )
+    ob = oil_volume_at_zero_gauge_m3(y[4], vb, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM])
+    ot = oil_volume_at_zero_gauge_m3(y[5], vt, p[I_VTUBE], p[I_BETAT], p[I_BETAO], p[I_VAIR0], p[I_PATM])
     return ob, ot
 
 
@@ -323,9 +313,7 @@ def mid_force_per_pa_m2(params: RigParams) -> float:
     a0 = g.braid_angle_rad
     k = g.tondu_k if tw.muscle_law == "tondu-lopez" else 1.0
     area = math.pi * g.rest_diameter_m**2 / 4
-    return area * (
-        3 * (1 - k * tw.mid_contraction) ** 2 / math.tan(a0) ** 2 - 1 / math.sin(a0) ** 2
-    )
+    return area * (3 * (1 - k * tw.mid_contraction) ** 2 / math.tan(a0) ** 2 - 1 / math.sin(a0) ** 2)
 
 
 def precharge_pa(params: RigParams) -> tuple[float, float]:
@@ -356,9 +344,7 @@ def pack_twin(params: RigParams) -> FloatArray:
     act, cyl, line = tw.actuator, tw.cylinder, tw.line
     v_cyl_mid = cyl.area_m2 * cyl.stroke_m / 2 + cyl.dead_volume_m3
     l_mid = g.rest_length_m * (1 - tw.mid_contraction)
-    v_muscle_mid = (braid.thread_length_m**2 * l_mid - l_mid**3) / (
-        4 * math.pi * braid.turns**2
-    ) - wall
+    v_muscle_mid = (braid.thread_length_m**2 * l_mid - l_mid**3) / (4 * math.pi * braid.turns**2) - wall
     v_air0 = line.air_fraction * (v_cyl_mid + line.tube_volume_m3 + v_muscle_mid)
     p = np.zeros(N_TWIN_PACKED)
     p[[I_I, I_W, I_R, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP]] = th[

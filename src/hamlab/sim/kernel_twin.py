@@ -124,9 +124,7 @@ def run_twin_core(
         if kind == KIND_OPEN_LOOP:
             u = u_open[k]
         elif kind == KIND_CASCADE:
-            u = cascade_step(
-                cp, cst, thesis_model, twin_model, ym, vm, y[2], r, ref[k, 1], ref[k, 2]
-            )
+            u = cascade_step(cp, cst, thesis_model, twin_model, ym, vm, y[2], r, ref[k, 1], ref[k, 2])
             u_des = cst[S_UD]
             x_des = cst[S_XD]
         elif kind == KIND_BACKSTEPPING:

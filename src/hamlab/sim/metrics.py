@@ -48,13 +48,9 @@ def tracking_metrics(
     """Max and RMS error (°) and max error as % of the reference's range, after ``transient_s``."""
     t = np.asarray(time_s, dtype=float)
     if not 0 <= transient_s < t[-1]:
-        raise ConfigError(
-            f"transient_s = {transient_s!r} must lie in [0, {t[-1]:g}) s, the run's duration"
-        )
+        raise ConfigError(f"transient_s = {transient_s!r} must lie in [0, {t[-1]:g}) s, the run's duration")
     window = t >= transient_s - 1e-12
-    err = (
-        np.asarray(reference_rad, dtype=float)[window] - np.asarray(angle_rad, dtype=float)[window]
-    )
+    err = np.asarray(reference_rad, dtype=float)[window] - np.asarray(angle_rad, dtype=float)[window]
     if not np.all(np.isfinite(err)):
         max_err = rms = math.inf
     else:

@@ -27,9 +27,7 @@ def plot_result(
     t = result.time_s
     m = result.metrics
     ax_angle.plot(t, np.degrees(result.reference_rad), color="#1f77b4", lw=1.6, label="reference")
-    ax_angle.plot(
-        t, np.degrees(result.theta_rad), color="#d62728", lw=1.2, ls="--", label="joint angle"
-    )
+    ax_angle.plot(t, np.degrees(result.theta_rad), color="#d62728", lw=1.2, ls="--", label="joint angle")
     ax_angle.set_ylabel("angle θ (°)")
     ax_angle.legend(loc="upper right", fontsize=8, frameon=False)
     ax_angle.grid(alpha=0.3)
@@ -83,8 +81,7 @@ def plot_result(
     if title is None:
         info = result.info
         title = (
-            f"{info.get('controller', '')} on the {info.get('plant', '')} plant: "
-            f"{info.get('reference', '')}"
+            f"{info.get('controller', '')} on the {info.get('plant', '')} plant: {info.get('reference', '')}"
         )
     fig.suptitle(title, fontsize=10)
     if path is not None:

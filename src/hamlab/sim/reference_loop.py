@@ -61,9 +61,7 @@ def simulate_python(
     noise = noise_sequence(setup.sensor, setup.n + 1, seed)
     lo, hi = plant.input_limits
     if isinstance(plant, TwinPlant):
-        return _twin_loop(
-            plant, controller, reference, setup, sens, noise, lo, hi, integrator, rtol, seed
-        )
+        return _twin_loop(plant, controller, reference, setup, sens, noise, lo, hi, integrator, rtol, seed)
     p = plant.packed
     out = np.full((setup.n + 1, kernel.N_COLS), np.nan)
     x = setup.x0.copy()
@@ -160,6 +158,4 @@ def _twin_loop(
                 atol=rtol * 1e-2,
             )
             y = sol.y[:, -1]
-    return make_result(
-        out, np.zeros(kernel_twin.N_STATS), setup, plant, controller, reference, seed
-    )
+    return make_result(out, np.zeros(kernel_twin.N_STATS), setup, plant, controller, reference, seed)

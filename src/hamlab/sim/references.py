@@ -175,9 +175,7 @@ class CsvReference(Reference):
         elif "angle_rad" in cols:
             angle = pd.to_numeric(frame["angle_rad"], errors="coerce").to_numpy(float)
         else:
-            raise DataError(
-                f"{p}: missing column 'angle_deg' or 'angle_rad' (found: {', '.join(cols)})"
-            )
+            raise DataError(f"{p}: missing column 'angle_deg' or 'angle_rad' (found: {', '.join(cols)})")
         t = pd.to_numeric(frame["time_s"], errors="coerce").to_numpy(float)
         return cls(t, angle, smoothing=smoothing, source=str(p))
 

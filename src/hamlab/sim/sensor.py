@@ -32,9 +32,7 @@ def pack_sensor(params: SensorParams, sample_period_s: float) -> FloatArray:
 
 
 @jit
-def measure(
-    theta: float, omega: float, noise: float, q: FloatArray, st: FloatArray
-) -> tuple[float, float]:
+def measure(theta: float, omega: float, noise: float, q: FloatArray, st: FloatArray) -> tuple[float, float]:
     """One reading (θ_meas, ω_meas); updates the sensor state ``st`` in place."""
     y = theta + noise
     half = q[Q_HALF_TRAVEL]
@@ -83,9 +81,7 @@ class Sensor:
     ) -> tuple[float, float]:
         if noise_rad is None:
             noise_rad = (
-                float(self._rng.normal(0.0, self.params.noise_std_rad))
-                if self.params.noise_std_rad
-                else 0.0
+                float(self._rng.normal(0.0, self.params.noise_std_rad)) if self.params.noise_std_rad else 0.0
             )
         y, v = measure(theta_rad, omega_rad_per_s, noise_rad, self.packed, self._state)
         return float(y), float(v)

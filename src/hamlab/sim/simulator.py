@@ -67,9 +67,7 @@ def prepare(
         raise ConfigError(f"duration_s = {duration_s!r} is invalid: expected a number > 0")
     n = round(duration_s / ts)
     if n < 2:
-        raise ConfigError(
-            f"duration_s = {duration_s!r} is shorter than two controller samples of {ts:g} s"
-        )
+        raise ConfigError(f"duration_s = {duration_s!r} is shorter than two controller samples of {ts:g} s")
     if abs(n * ts - duration_s) > 1e-6 * max(duration_s, 1.0):
         raise ConfigError(
             f"duration_s = {duration_s!r} is not a whole number of controller samples "
@@ -91,9 +89,7 @@ def prepare(
     u_open = controller.command_at(t) if isinstance(controller, OpenLoop) else np.zeros(0)
     tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
     if not 0 <= tr < n * ts:
-        raise ConfigError(
-            f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration"
-        )
+        raise ConfigError(f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration")
     return LoopSetup(
         n=n,
         n_sub=n_sub,
@@ -272,9 +268,7 @@ def _twin_extra_and_limits(
             f"{limits['over_pressure_s']:.3g} s (peak {peak / 1e6:.3g} MPa)"
         )
     if limits["rod_at_end_of_stroke_s"] > 0:
-        tripped.append(
-            f"actuator rod at an end of its stroke for {limits['rod_at_end_of_stroke_s']:.3g} s"
-        )
+        tripped.append(f"actuator rod at an end of its stroke for {limits['rod_at_end_of_stroke_s']:.3g} s")
     if limits["holding_force_exceeded_s"] > 0:
         tripped.append(
             f"actuator force above its {tw.actuator.static_force_n:g} N holding force for "
@@ -287,8 +281,7 @@ def _twin_extra_and_limits(
         )
     if limits["min_line_pressure_pa"] < 0:
         tripped.append(
-            "a line fell below atmospheric pressure "
-            f"({limits['min_line_pressure_pa'] / 1e3:.3g} kPa gauge)"
+            f"a line fell below atmospheric pressure ({limits['min_line_pressure_pa'] / 1e3:.3g} kPa gauge)"
         )
     limits["tripped"] = tripped
     return extra, limits
@@ -400,9 +393,7 @@ def thesis_variants(
     out = np.tile(base, (n, 1))
     m_l = j.load_mass_kg * scales["load_mass_scale"]
     L = j.load_distance_m
-    out[:, thesis.I_INERTIA] = (
-        j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
-    )
+    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
     out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
     out[:, thesis.I_K0] *= scales["k0_scale"]
     out[:, thesis.I_K1] *= scales["k1_scale"]
@@ -454,9 +445,7 @@ def simulate_batch(
         raise ConfigError("open-loop batch runs need an OpenLoop controller")
     sp = setup.sensor
     q = pack_sensor(sp, setup.sample_period_s)
-    seeds = (
-        np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
-    )
+    seeds = np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
     lo, hi = plant.input_limits
     stats = np.empty((P.shape[0], kernel.N_STATS))
     show = sys.stderr.isatty() if progress is None else progress

@@ -1,0 +1,253 @@
+"""CLI commands for identification, characterisation and calibration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+_OUT = click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="Write the model (JSON) and its figures here.",
+)
+_JSON = click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+
+
+def _emit(data: dict[str, Any], as_json: bool, out: Path | None, name: str) -> None:
+    from hamlab.cli import _jsonable
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"{name}.json"
+        data[f"{name}_json"] = str(path)
+        path.write_text(json.dumps(_jsonable(data), indent=2) + "\n", "utf-8")
+    if as_json:
+        click.echo(json.dumps(_jsonable(data)))
+    else:
+        for k, v in data.items():
+            click.echo(f"  {k:22s} {v}")
+
+
+@click.command()
+@click.argument("data", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--input", "input_col", required=True, metavar="COL", help="Input column.")
+@click.option("--output", "output_col", required=True, metavar="COL", help="Output column.")
+@click.option("--poles", type=click.IntRange(min=1, max=8), default=2, show_default=True)
+@click.option("--zeros", type=click.IntRange(min=0, max=7), default=0, show_default=True)
+@click.option(
+    "--delay",
+    type=click.FloatRange(min=0.0),
+    default=0.0,
+    show_default=True,
+    metavar="S",
+    help="Known input delay.",
+)
+@click.option("--init", type=click.Choice(["arx", "iv"]), default="arx", show_default=True)
+@click.option(
+    "--nonlinear",
+    type=click.Choice(["none", "hammerstein-wiener", "narx"]),
+    default="none",
+    show_default=True,
+    help="Also fit a nonlinear model and report what it buys.",
+)
+@_JSON
+@_OUT
+def identify(
+    data: Path,
+    input_col: str,
+    output_col: str,
+    poles: int,
+    zeros: int,
+    delay: float,
+    init: str,
+    nonlinear: str,
+    as_json: bool,
+    out: Path | None,
+) -> None:
+    """Estimate a continuous-time transfer function (MATLAB tfest) from a CSV recording."""
+    from hamlab.errors import ConfigError
+    from hamlab.sysid.data import read_timeseries
+    from hamlab.sysid.nonlinear import NARX, HammersteinWiener
+    from hamlab.sysid.plots import compare_plot
+    from hamlab.sysid.tfest import TransferFunctionEstimator
+
+    if zeros >= poles:
+        raise ConfigError(f"--zeros {zeros}: a proper model needs fewer zeros than --poles {poles}")
+    ts_data = read_timeseries(data, [input_col, output_col])
+    u, y, ts = ts_data[input_col], ts_data[output_col], ts_data.sample_period_s
+    est = TransferFunctionEstimator(n_poles=poles, n_zeros=zeros, input_delay_s=delay, init=init)  # type: ignore[arg-type]
+    est.fit(u, y, sample_period_s=ts)
+    result: dict[str, Any] = {
+        **est.summary(),
+        "data": str(data),
+        "input": input_col,
+        "output": output_col,
+    }
+    curves = {"transfer function": (est.y_hat_, est.fit_percent_)}
+    if nonlinear != "none":
+        nl: Any = (
+            HammersteinWiener(n_poles=poles, n_zeros=zeros, input_delay_s=delay)
+            if nonlinear == "hammerstein-wiener"
+            else NARX(n_y=poles, n_u=max(zeros + 1, 2))
+        )
+        nl.fit(u, y, sample_period_s=ts)
+        result["nonlinear"] = nl.summary()
+        curves[nonlinear] = (nl.y_hat_, nl.fit_percent_)
+    if out is not None:
+        png = out / "compare.png"
+        compare_plot(ts_data.time_s, y, curves, ylabel=output_col, path=png)
+        result["png"] = str(png)
+    _emit(result, as_json, out, "model")
+
+
+@click.group()
+def characterize() -> None:
+    """Muscle characterisation: static force maps and hanging-mass tests."""
+
+
+@characterize.command("static")
+@click.argument("data", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--model",
+    type=click.Choice(["chou-hannaford", "tondu-lopez", "tondu-lopez-threshold"]),
+    default="tondu-lopez",
+    show_default=True,
+)
+@click.option(
+    "--rest-length",
+    type=click.FloatRange(min=0.0, min_open=True),
+    required=True,
+    metavar="M",
+    help="The muscle's rest length.",
+)
+@_JSON
+@_OUT
+def characterize_static(data: Path, model: str, rest_length: float, as_json: bool, out: Path | None) -> None:
+    """Fit a static law to a force map (pressure_pa, length_m, force_n)."""
+    from hamlab.sysid.characterize import StaticLawFit
+    from hamlab.sysid.data import read_force_map
+    from hamlab.sysid.plots import force_map_plot
+
+    p, L, f = read_force_map(data)
+    fit = StaticLawFit(model=model, rest_length_m=rest_length).fit(p, L, f)  # type: ignore[arg-type]
+    result = {**fit.summary(), "data": str(data)}
+    if out is not None:
+        png = out / "force_map.png"
+        force_map_plot(
+            p,
+            L,
+            f,
+            fit.predict,
+            title=f"{model}: RMSE {fit.rmse_n_:.3g} N ({fit.rmse_pct_of_max_:.3g} % of max)",
+            path=png,
+        )
+        result["png"] = str(png)
+    _emit(result, as_json, out, "static_fit")
+
+
+@characterize.command("hanging")
+@click.option(
+    "--steady",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="CSV: mass_kg,pressure_pa,displacement_m,phase",
+)
+@click.option(
+    "--transient",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="CSV: test,time_s,displacement_m,mass_kg,pressure_pa,phase",
+)
+@_JSON
+@_OUT
+def characterize_hanging(steady: Path, transient: Path | None, as_json: bool, out: Path | None) -> None:
+    """K(x) from steady states and C(x') from transients, per phase (eq. 3.4, 3.8)."""
+    from hamlab.sysid.characterize import fit_hanging_steady, fit_hanging_transient
+    from hamlab.sysid.data import read_table
+
+    st = read_table(steady, ["mass_kg", "pressure_pa", "displacement_m", "phase"], min_rows=4)
+    fits = fit_hanging_steady(st["mass_kg"], st["pressure_pa"], st["displacement_m"], st["phase"])
+    result: dict[str, Any] = {
+        f"stiffness_{ph}": {
+            "a0_n_per_m": f.a0_n_per_m,
+            "a1_n_per_m2": f.a1_n_per_m2,
+            "a2_n_per_m3": f.a2_n_per_m3,
+            "r2": f.r2,
+            "contractile_force_n_by_pressure_pa": f.contractile_force_n,
+        }
+        for ph, f in fits.items()
+    }
+    if transient is not None:
+        tr = read_table(
+            transient,
+            ["test", "time_s", "displacement_m", "mass_kg", "pressure_pa", "phase"],
+            min_rows=10,
+        )
+        damping = fit_hanging_transient(
+            tr["test"],
+            tr["time_s"],
+            tr["displacement_m"],
+            tr["mass_kg"],
+            tr["pressure_pa"],
+            tr["phase"],
+            fits,
+        )
+        for ph, c in damping.items():
+            result[f"damping_{ph}"] = c
+    result["data"] = [str(steady)] + ([str(transient)] if transient else [])
+    _emit(result, as_json, out, "hanging_fit")
+
+
+@click.command()
+@click.argument("data", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--input", "input_col", required=True, metavar="COL", help="Actuator command column.")
+@click.option("--output", "output_col", required=True, metavar="COL", help="Angle column (*_deg or *_rad).")
+@click.option(
+    "--param",
+    "params",
+    multiple=True,
+    required=True,
+    metavar="FIELD",
+    help="Preset field to fit, e.g. joint.load_mass_kg (repeat for several).",
+)
+@click.option("--preset", default="thesis", show_default=True, metavar="NAME|FILE.toml")
+@_JSON
+@_OUT
+def calibrate(
+    data: Path,
+    input_col: str,
+    output_col: str,
+    params: tuple[str, ...],
+    preset: str,
+    as_json: bool,
+    out: Path | None,
+) -> None:
+    """Fit physical parameters of the rig twin to a recorded open-loop response."""
+    from hamlab.params import load_preset
+    from hamlab.sysid.calibrate import calibrate_twin
+    from hamlab.sysid.data import read_timeseries
+    from hamlab.sysid.plots import compare_plot
+
+    rig = load_preset(preset)
+    ts_data = read_timeseries(data, [input_col, output_col])
+    theta = ts_data.si(output_col)
+    res = calibrate_twin(rig, ts_data.time_s, ts_data[input_col], theta, list(params))
+    result: dict[str, Any] = {**res.summary(), "data": str(data)}
+    if out is not None:
+        png = out / "calibration.png"
+        compare_plot(
+            ts_data.time_s,
+            np.degrees(theta),
+            {"calibrated twin": (np.degrees(res.theta_hat_rad), res.fit_percent)},
+            ylabel="angle (°)",
+            path=png,
+            title="recorded angle and the calibrated twin",
+        )
+        result["png"] = str(png)
+    _emit(result, as_json, out, "calibration")

@@ -1,0 +1,1 @@
+"""System identification and characterisation: from recorded data to models."""
