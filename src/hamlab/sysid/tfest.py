@@ -27,8 +27,10 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
+from scipy.linalg import expm
 from scipy.optimize import least_squares
 
+from hamlab._jit import jit
 from hamlab.errors import ConfigError, DataError
 from hamlab.sysid.fit import fit_percent, nrmse, r2
 
@@ -67,12 +69,61 @@ def delay_input(u: FloatArray, delay_s: float, sample_period_s: float) -> FloatA
     return shifted
 
 
+@jit
+def _dss_response(ad: FloatArray, bd: FloatArray, c: FloatArray, d: float, u: FloatArray) -> FloatArray:
+    n = ad.shape[0]
+    x = np.zeros(n)
+    xn = np.zeros(n)
+    y = np.empty(u.size)
+    for k in range(u.size):
+        acc = d * u[k]
+        for i in range(n):
+            acc += c[i] * x[i]
+        y[k] = acc
+        for i in range(n):
+            s = bd[i] * u[k]
+            for j in range(n):
+                s += ad[i, j] * x[j]
+            xn[i] = s
+        x, xn = xn, x
+    return y
+
+
 def simulate_tf(num: npt.ArrayLike, den: npt.ArrayLike, u: FloatArray, sample_period_s: float) -> FloatArray:
-    """Zero-state response of B(s)/A(s) to a zero-order-held input sampled at T."""
-    numd, dend, _ = signal.cont2discrete(
-        (np.atleast_1d(num), np.atleast_1d(den)), sample_period_s, method="zoh"
+    """Zero-state response of B(s)/A(s) to a zero-order-held input sampled at T.
+
+    Controllable canonical state space, discretised exactly (matrix exponential of the
+    augmented system), stepped by a compiled loop.
+    """
+    a = np.atleast_1d(np.asarray(den, dtype=float))
+    b = np.atleast_1d(np.asarray(num, dtype=float))
+    if a[0] == 0:
+        raise ConfigError("the denominator's leading coefficient must be non-zero")
+    b, a = b / a[0], a / a[0]
+    n = a.size - 1
+    if b.size > a.size:
+        raise ConfigError("an improper transfer function (more zeros than poles) cannot be simulated")
+    b = np.concatenate([np.zeros(n + 1 - b.size), b])
+    if n == 0:
+        return np.asarray(b[0] * np.asarray(u, dtype=float), dtype=float)
+    A = np.zeros((n, n))
+    A[0, :] = -a[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A * sample_period_s
+    M[0, n] = sample_period_s
+    E = expm(M)
+    c = b[1:] - b[0] * a[1:]
+    return np.asarray(
+        _dss_response(
+            np.ascontiguousarray(E[:n, :n]),
+            np.ascontiguousarray(E[:n, n]),
+            c,
+            float(b[0]),
+            np.ascontiguousarray(u, dtype=float),
+        ),
+        dtype=float,
     )
-    return np.asarray(signal.lfilter(np.ravel(numd), np.ravel(dend), u), dtype=float)
 
 
 def _den_from_params(theta: FloatArray, n_poles: int) -> FloatArray:
