@@ -62,7 +62,7 @@ def cli() -> None:
 )
 @click.option(
     "--controller",
-    type=click.Choice(["backstepping", "pid", "open-loop"]),
+    type=click.Choice(["backstepping", "adaptive", "pid", "open-loop"]),
     default="backstepping",
     show_default=True,
     help="Controller.",
@@ -352,10 +352,12 @@ def twin_info(preset: str, as_json: bool) -> None:
 
 
 def _register() -> None:
+    from hamlab.cli_experiments import compare, protocols, reproduce, rerun, robustness_cmd, run
     from hamlab.cli_sysid import calibrate, characterize, identify
 
-    for command in (identify, characterize, calibrate):
+    for command in (identify, characterize, calibrate, protocols, run, rerun, compare, reproduce):
         cli.add_command(command)
+    cli.add_command(robustness_cmd, "robustness")
 
 
 _register()

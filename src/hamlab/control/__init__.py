@@ -1,5 +1,6 @@
 """Controllers behind one interface: :class:`Controller`."""
 
+from hamlab.control.adaptive import AdaptiveBackstepping
 from hamlab.control.backstepping import Backstepping, backstepping_law, lyapunov_v2
 from hamlab.control.base import Controller, KernelSpec, Measurement, ReferenceSample
 from hamlab.control.cascade import TwinBackstepping
@@ -10,6 +11,7 @@ from hamlab.control.registry import CONTROLLER_NAMES, make_controller, twin_pid
 __all__ = [
     "CONTROLLER_NAMES",
     "PID",
+    "AdaptiveBackstepping",
     "Backstepping",
     "Controller",
     "KernelSpec",

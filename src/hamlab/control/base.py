@@ -21,7 +21,7 @@ from hamlab.errors import ConfigError
 FloatArray = npt.NDArray[np.float64]
 
 #: Controller kinds understood by the compiled simulation loop.
-KIND_OPEN_LOOP, KIND_BACKSTEPPING, KIND_PID, KIND_CASCADE = 0, 1, 2, 3
+KIND_OPEN_LOOP, KIND_BACKSTEPPING, KIND_PID, KIND_CASCADE, KIND_ADAPTIVE = 0, 1, 2, 3, 4
 
 
 class Measurement(NamedTuple):

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from hamlab._jit import jit
+from hamlab.control.adaptive import adaptive_step
 from hamlab.control.backstepping import backstepping_law
 from hamlab.control.base import (
     KIND_CASCADE,
@@ -42,8 +43,9 @@ from hamlab.plant import thesis
 from hamlab.plant import twin_model as tm
 
 # Packed controller parameters and state.
-K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_TS = range(8)
-S_XD, S_UD, S_INIT, S_PB, S_PT = range(5)
+K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_TS, K_LAW = range(9)
+K_ADAPTIVE = 9  # the adaptive law's 4 parameters start here
+S_XD, S_UD, S_INIT, S_PB, S_PT, S_THETA = range(6)
 
 
 @jit
@@ -60,7 +62,10 @@ def cascade_step(
     rdd: float,
 ) -> float:
     """One cascade sample; stores U_d and x_d in ``cst``; returns the actuator command."""
-    u_d = backstepping_law(theta, omega, r, rd, rdd, cp[K_GAIN], model)
+    if cp[K_LAW] == 0.0:
+        u_d = backstepping_law(theta, omega, r, rd, rdd, cp[K_GAIN], model)
+    else:
+        u_d = adaptive_step(cp[K_ADAPTIVE:], cst[S_THETA:], theta, omega, r, rd, rdd, model, cp[K_TS])
     u_d = min(max(u_d, cp[K_UMIN]), cp[K_UMAX])
     x_d, pb, pt = tm.allocate_rod_position_m(theta, u_d, cst[S_XD], cst[S_PB], cst[S_PT], twin)
     cst[S_PB] = pb
@@ -83,11 +88,19 @@ def cascade_step(
 
 
 class TwinBackstepping(Controller):
-    """The thesis's backstepping law driving the twin through the chain's inverse."""
+    """A backstepping law driving the twin through the chain's inverse.
+
+    ``law="thesis"`` is (4.21) with gain N; ``law="adaptive"`` the generalised law with its
+    load-torque adaptation (:mod:`hamlab.control.adaptive`), settings from
+    ``[controller.adaptive]``.
+    """
 
     name = "backstepping"
 
-    def __init__(self, params: RigParams, model: RigParams | None = None) -> None:
+    def __init__(self, params: RigParams, model: RigParams | None = None, *, law: str = "thesis") -> None:
+        if law not in ("thesis", "adaptive"):
+            raise ConfigError(f"cascade law {law!r}: expected 'thesis' or 'adaptive'")
+        self.name = "backstepping" if law == "thesis" else "adaptive"
         b = params.controller.backstepping
         super().__init__(b.sample_period_s)
         if not b.gain > 1.0:
@@ -105,11 +118,16 @@ class TwinBackstepping(Controller):
                 act.supply_voltage_v,
                 act.no_load_speed_m_per_s,
                 b.sample_period_s,
+                0.0 if law == "thesis" else 1.0,
+                params.controller.adaptive.k1_per_s,
+                params.controller.adaptive.k2_per_s,
+                params.controller.adaptive.adaptation_gain,
+                params.controller.adaptive.load_torque_bound_n_m,
             ],
         )
         self._model = thesis.pack(self.model)
         self._twin = tm.pack_twin(self.model)
-        self._state = np.zeros(5)
+        self._state = np.zeros(6)
         self.reset()
 
     @property
@@ -129,6 +147,7 @@ class TwinBackstepping(Controller):
         self._state[S_XD] = self.params.twin.actuator.stroke_m / 2
         self._state[S_UD] = 0.0
         self._state[S_INIT] = 0.0
+        self._state[S_THETA] = 0.0
         self._state[S_PB], self._state[S_PT] = tm.precharge_pa(self.model)
 
     def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from hamlab.control.adaptive import AdaptiveBackstepping
 from hamlab.control.backstepping import Backstepping
 from hamlab.control.base import Controller
 from hamlab.control.cascade import TwinBackstepping
@@ -9,7 +10,7 @@ from hamlab.control.pid import PID
 from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams
 
-CONTROLLER_NAMES = ("backstepping", "pid")
+CONTROLLER_NAMES = ("backstepping", "adaptive", "pid")
 
 
 def twin_pid(params: RigParams) -> PID:
@@ -42,6 +43,10 @@ def make_controller(name: str, params: RigParams, plant_kind: str = "thesis") ->
         raise ConfigError(f"plant {plant_kind!r} is unknown; expected 'thesis' or 'twin'")
     if name == "backstepping":
         return Backstepping.from_params(params) if plant_kind == "thesis" else TwinBackstepping(params)
+    if name == "adaptive":
+        if plant_kind == "thesis":
+            return AdaptiveBackstepping.from_params(params)
+        return TwinBackstepping(params, law="adaptive")
     if name == "pid":
         return PID.from_params(params) if plant_kind == "thesis" else twin_pid(params)
     raise ConfigError(f"controller {name!r} is unknown; expected one of {', '.join(CONTROLLER_NAMES)}")

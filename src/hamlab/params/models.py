@@ -213,9 +213,24 @@ class PidParams(_Params):
         return self
 
 
+class AdaptiveParams(_Params):
+    """Generalised backstepping with an adaptive load term (:mod:`hamlab.control.adaptive`).
+
+    ``k1_per_s`` is the gain on the angle error, ``k2_per_s`` on the rate error; the thesis
+    law is k1 = 1, k2 = N − 1, no adaptation.
+    """
+
+    k1_per_s: float = Field(gt=0.0)
+    k2_per_s: float = Field(gt=0.0)
+    adaptation_gain: float = Field(ge=0.0)
+    load_torque_bound_n_m: float = Field(gt=0.0)
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+
 class ControllerParams(_Params):
     backstepping: BacksteppingParams
     pid: PidParams
+    adaptive: AdaptiveParams
 
 
 class SimulationParams(_Params):

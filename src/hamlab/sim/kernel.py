@@ -12,7 +12,7 @@ No computation delay is modelled (the USB DAQ of the thesis has none that matter
 as the Python API: :mod:`hamlab.plant.thesis`, :mod:`hamlab.control.backstepping`,
 :mod:`hamlab.control.pid` and :mod:`hamlab.sim.sensor`.
 
-The loop computes its summary statistics on the fly, so a batch run (:func:`run_batch`,
+The loop computes its summary statistics on the fly, so a batch run (:func:`run_batch_states`,
 parallel over variants with ``prange``) never stores trajectories.
 """
 
@@ -25,8 +25,9 @@ import numpy.typing as npt
 from numba import prange
 
 from hamlab._jit import jit, parallel_jit
+from hamlab.control.adaptive import adaptive_step
 from hamlab.control.backstepping import backstepping_law
-from hamlab.control.base import KIND_BACKSTEPPING, KIND_OPEN_LOOP
+from hamlab.control.base import KIND_ADAPTIVE, KIND_BACKSTEPPING, KIND_OPEN_LOOP
 from hamlab.control.pid import pid_step
 from hamlab.plant import thesis
 from hamlab.sim.sensor import measure
@@ -97,6 +98,8 @@ def run_core(
             u = u_open[k]
         elif kind == KIND_BACKSTEPPING:
             u = backstepping_law(ym, vm, r, ref[k, 1], ref[k, 2], cp[0], pm)
+        elif kind == KIND_ADAPTIVE:
+            u = adaptive_step(cp, cst, ym, vm, r, ref[k, 1], ref[k, 2], pm, ts)
         else:
             u = pid_step(cp, cst, r, ym, ts)
         ua = min(max(u, umin), umax)
@@ -132,10 +135,9 @@ def run_core(
 
 
 @parallel_jit
-def run_batch(
+def run_batch_states(
     plants: FloatArray,
-    theta0: float,
-    omega0: float,
+    x0s: FloatArray,
     n: int,
     n_sub: int,
     ts: float,
@@ -145,17 +147,17 @@ def run_batch(
     pm: FloatArray,
     ref: FloatArray,
     u_open: FloatArray,
-    noise_std: float,
+    noise_stds: FloatArray,
     seeds: npt.NDArray[np.int64],
     q: FloatArray,
     umin: float,
     umax: float,
     i_start: int,
 ) -> FloatArray:
-    """Run one closed loop per row of ``plants`` (packed plant vectors), in parallel.
+    """Run one closed loop per row of ``plants`` (packed plant vectors) from ``x0s``, in parallel.
 
     Each variant gets fresh copies of the controller and sensor state and, when
-    ``noise_std > 0``, its own noise stream seeded by ``seeds[b]`` (numba's generator
+    ``noise_stds[b] > 0``, its own noise stream seeded by ``seeds[b]`` (numba's generator
     is per thread, and seeding it at the start of the iteration makes the stream
     independent of the thread schedule).
     """
@@ -166,11 +168,11 @@ def run_batch(
     for b in prange(n_var):
         cst = cst0.copy()
         qst = np.zeros(3)
-        if noise_std > 0.0:
+        if noise_stds[b] > 0.0:
             np.random.seed(seeds[b])  # noqa: NPY002 (numba: per-thread state)
         stats[b, :] = run_core(
-            theta0,
-            omega0,
+            x0s[b, 0],
+            x0s[b, 1],
             n,
             n_sub,
             ts,
@@ -182,7 +184,7 @@ def run_batch(
             ref,
             u_open,
             no_noise,
-            noise_std,
+            noise_stds[b],
             q,
             qst,
             umin,

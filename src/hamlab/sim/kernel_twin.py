@@ -206,7 +206,7 @@ def run_twin_batch(
     model: FloatArray,
     ref: FloatArray,
     u_open: FloatArray,
-    noise_std: float,
+    noise_stds: FloatArray,
     seeds: npt.NDArray[np.int64],
     q: FloatArray,
     umin: float,
@@ -223,7 +223,7 @@ def run_twin_batch(
     for b in prange(n_var):
         cst = cst0.copy()
         qst = np.zeros(3)
-        if noise_std > 0.0:
+        if noise_stds[b] > 0.0:
             np.random.seed(seeds[b])  # noqa: NPY002 (numba: per-thread state)
         stats[b, :] = run_twin_core(
             y0s[b],
@@ -238,7 +238,7 @@ def run_twin_batch(
             ref,
             u_open,
             no_noise,
-            noise_std,
+            noise_stds[b],
             q,
             qst,
             umin,

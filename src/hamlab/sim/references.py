@@ -191,3 +191,122 @@ class CsvReference(Reference):
 
     def describe(self) -> str:
         return f"recorded reference {self.source}"
+
+
+def _minimum_jerk(tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """s, ds/dτ, d²s/dτ² of the quintic 10τ³ − 15τ⁴ + 6τ⁵ on τ ∈ [0, 1]."""
+    t = np.clip(tau, 0.0, 1.0)
+    inside = (tau > 0.0) & (tau < 1.0)
+    s = t**3 * (10 - 15 * t + 6 * t**2)
+    ds = np.where(inside, 30 * t**2 * (1 - t) ** 2, 0.0)
+    dds = np.where(inside, 60 * t * (1 - t) * (1 - 2 * t), 0.0)
+    return s, ds, dds
+
+
+class _Piecewise(Reference):
+    """Levels held between switch times, joined by minimum-jerk transitions."""
+
+    def __init__(self, switch_times_s: FloatArray, levels_rad: FloatArray, transition_s: float) -> None:
+        self._times = np.asarray(switch_times_s, dtype=float)
+        self._levels = np.asarray(levels_rad, dtype=float)  # one more level than switches
+        self._T = float(transition_s)
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        a = np.full(t.shape, self._levels[0])
+        r = np.zeros(t.shape)
+        acc = np.zeros(t.shape)
+        for i, ts in enumerate(self._times):
+            jump = self._levels[i + 1] - self._levels[i]
+            if jump == 0.0:
+                continue
+            s, ds, dds = _minimum_jerk((t - ts) / self._T)
+            a = a + jump * s
+            r = r + jump * ds / self._T
+            acc = acc + jump * dds / self._T**2
+        return a, r, acc
+
+
+class Square(_Piecewise):
+    """A square-like wave between ``low_rad`` and ``high_rad`` (the [73] comparison's shape):
+    half-periods joined by minimum-jerk transitions of ``transition_s``."""
+
+    def __init__(
+        self,
+        frequency_hz: float,
+        low_rad: float,
+        high_rad: float,
+        *,
+        transition_s: float = 0.5,
+        duration_s: float = 600.0,
+    ) -> None:
+        if not (math.isfinite(frequency_hz) and frequency_hz > 0):
+            raise ConfigError(f"square frequency_hz = {frequency_hz!r} must be > 0")
+        half = 0.5 / frequency_hz
+        if not (0 < transition_s < half):
+            raise ConfigError(f"square transition_s = {transition_s!r} must lie in (0, {half:g}) s")
+        n = int(duration_s / half) + 2
+        times = np.asarray(half * np.arange(1, n) - transition_s / 2, dtype=np.float64)
+        levels = np.where(np.arange(n) % 2 == 0, low_rad, high_rad).astype(float)
+        super().__init__(times, levels, transition_s)
+        self.frequency_hz, self.low_rad, self.high_rad = frequency_hz, low_rad, high_rad
+
+    def describe(self) -> str:
+        return (
+            f"square-like {self.frequency_hz:g} Hz between {math.degrees(self.low_rad):g}° and "
+            f"{math.degrees(self.high_rad):g}°"
+        )
+
+
+class Prbs(_Piecewise):
+    """A pseudo-random binary reference for identification: ±``amplitude_rad`` about the
+    offset, a new random level every ``hold_s`` (seeded), minimum-jerk transitions."""
+
+    def __init__(
+        self,
+        amplitude_rad: float,
+        hold_s: float,
+        *,
+        offset_rad: float = 0.0,
+        seed: int = 0,
+        transition_s: float = 0.2,
+        duration_s: float = 600.0,
+    ) -> None:
+        if not (hold_s > transition_s > 0):
+            raise ConfigError(f"prbs hold_s = {hold_s!r} must exceed transition_s = {transition_s!r} > 0")
+        n = int(duration_s / hold_s) + 1
+        rng = np.random.default_rng(seed)
+        levels = offset_rad + amplitude_rad * rng.choice([-1.0, 1.0], size=n + 1)
+        super().__init__(np.asarray(hold_s * np.arange(1, n + 1), dtype=np.float64), levels, transition_s)
+        self.amplitude_rad, self.hold_s = amplitude_rad, hold_s
+
+    def describe(self) -> str:
+        return f"PRBS ±{math.degrees(self.amplitude_rad):g}°, {self.hold_s:g} s hold"
+
+
+@dataclass(frozen=True)
+class Chirp(Reference):
+    """A linear chirp: amplitude · sin(2π (f0 t + (f1 − f0) t² / (2 T))) + offset."""
+
+    f0_hz: float
+    f1_hz: float
+    sweep_s: float
+    amplitude_rad: float
+    offset_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.f0_hz > 0 and self.f1_hz > 0 and self.sweep_s > 0):
+            raise ConfigError("chirp f0_hz, f1_hz and sweep_s must be > 0")
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        k = (self.f1_hz - self.f0_hz) / self.sweep_s
+        ph = 2 * math.pi * (self.f0_hz * t + 0.5 * k * t**2)
+        w = 2 * math.pi * (self.f0_hz + k * t)
+        dw = 2 * math.pi * k
+        a = self.amplitude_rad
+        return self.offset_rad + a * np.sin(ph), a * w * np.cos(ph), a * (dw * np.cos(ph) - w**2 * np.sin(ph))
+
+    def describe(self) -> str:
+        amp = math.degrees(self.amplitude_rad)
+        return f"chirp {self.f0_hz:g}→{self.f1_hz:g} Hz over {self.sweep_s:g} s, ±{amp:g}°"

@@ -55,7 +55,7 @@ def noise_sequence(params: SensorParams, n: int, seed: int | None) -> FloatArray
     """The n noise samples (rad) a single run with this seed uses; zeros when noise is off.
 
     Single runs draw from numpy's PCG64 so that the plain-Python loop can replay them;
-    batch runs draw inside the compiled loop (see :func:`hamlab.sim.kernel.run_batch`).
+    batch runs draw inside the compiled loop (see :func:`hamlab.sim.kernel.run_batch_states`).
     """
     if params.noise_std_rad == 0.0:
         return np.zeros(n)

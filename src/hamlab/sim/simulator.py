@@ -22,6 +22,7 @@ from hamlab.control.open_loop import OpenLoop
 from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams, SensorParams
 from hamlab.plant import thesis
+from hamlab.plant import twin_model as tm
 from hamlab.plant.model import ThesisPlant
 from hamlab.plant.twin import TwinPlant
 from hamlab.sim import kernel, kernel_twin
@@ -352,6 +353,7 @@ class BatchResult:
     stop_contact_s: FloatArray
     diverged: npt.NDArray[np.bool_]
     variants: dict[str, FloatArray]
+    peak_pressure_pa: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.max_error_deg.size)
@@ -367,6 +369,7 @@ class BatchResult:
                 "max_abs_input": self.max_abs_input,
                 "stop_contact_s": self.stop_contact_s,
                 "diverged": self.diverged,
+                **({"peak_pressure_pa": self.peak_pressure_pa} if self.peak_pressure_pa is not None else {}),
             }
         )
 
@@ -402,15 +405,16 @@ def thesis_variants(
 
 
 def simulate_batch(
-    plant: ThesisPlant,
+    plant: Plant,
     controller: Controller,
     reference: Reference,
     variants: FloatArray,
     *,
     duration_s: float,
+    initial_states: FloatArray | None = None,
+    noise_std_rad: FloatArray | None = None,
     sensor: SensorParams | None = None,
     seed: int = 0,
-    initial_state: npt.ArrayLike | None = None,
     transient_s: float | None = None,
     hold_start: bool = True,
     variant_info: dict[str, FloatArray] | None = None,
@@ -419,71 +423,74 @@ def simulate_batch(
 ) -> BatchResult:
     """Run ``controller`` against every packed plant in ``variants`` (rows), on all cores.
 
-    ``plant`` supplies the input limits, the integration step and the defaults; the
-    controller keeps its own model (by default the nominal preset), so this measures
-    robustness to the variants. Sensor noise, when on, is seeded per variant from
-    ``seed``. A progress bar (stderr) shows chunks as they finish; by default it is on
-    when stderr is a terminal.
+    ``variants`` are packed parameter vectors of ``plant``'s kind (see
+    :func:`thesis_variants`, :func:`hamlab.experiments.robustness.twin_variants`);
+    ``initial_states`` (one row per variant) default to the plant's initial state, and
+    ``noise_std_rad`` (one per variant) to the sensor's noise. ``plant`` supplies the
+    input limits, the integration step and the defaults; the controller keeps its own
+    model (by default the nominal preset), so this measures robustness to the variants.
+    Noise is seeded per variant from ``seed``. A progress bar (stderr) shows chunks as
+    they finish; by default it is on when stderr is a terminal.
     """
     from tqdm import tqdm
 
+    twin = isinstance(plant, TwinPlant)
+    width = tm.N_TWIN_PACKED if twin else thesis.N_PACKED
     P = np.ascontiguousarray(np.asarray(variants, dtype=np.float64))
-    if P.ndim != 2 or P.shape[1] != thesis.N_PACKED:
-        raise ConfigError(f"variants must have shape (n, {thesis.N_PACKED}), got {P.shape}")
+    if P.ndim != 2 or P.shape[1] != width:
+        raise ConfigError(f"variants must have shape (n, {width}) for the {plant.kind} plant, got {P.shape}")
+    n_var = P.shape[0]
     setup = prepare(
-        plant,
-        controller,
-        reference,
-        duration_s=duration_s,
-        sensor=sensor,
-        initial_state=initial_state,
-        transient_s=transient_s,
+        plant, controller, reference, duration_s=duration_s, sensor=sensor, transient_s=transient_s
     )
     _start_controller(controller, plant, setup, hold_start, seed)
     spec = controller.kernel_spec()
     if spec.kind == KIND_OPEN_LOOP and setup.u_open.size == 0:
         raise ConfigError("open-loop batch runs need an OpenLoop controller")
     sp = setup.sensor
+    y0s = (
+        np.tile(setup.x0, (n_var, 1))
+        if initial_states is None
+        else np.ascontiguousarray(initial_states, dtype=float)
+    )
+    if y0s.shape != (n_var, setup.x0.size):
+        raise ConfigError(f"initial_states must have shape ({n_var}, {setup.x0.size}), got {y0s.shape}")
+    stds = (
+        np.full(n_var, sp.noise_std_rad) if noise_std_rad is None else np.asarray(noise_std_rad, dtype=float)
+    )
+    if stds.shape != (n_var,) or np.any(stds < 0) or not np.all(np.isfinite(stds)):
+        raise ConfigError(f"noise_std_rad must be {n_var} finite values >= 0")
     q = pack_sensor(sp, setup.sample_period_s)
-    seeds = np.random.SeedSequence(seed).generate_state(P.shape[0], dtype=np.uint32).astype(np.int64)
+    seeds = np.random.SeedSequence(seed).generate_state(n_var, dtype=np.uint32).astype(np.int64)
     lo, hi = plant.input_limits
-    stats = np.empty((P.shape[0], kernel.N_STATS))
+    K = kernel_twin if twin else kernel
+    stats = np.empty((n_var, K.N_STATS))
     show = sys.stderr.isatty() if progress is None else progress
-    with tqdm(
-        total=P.shape[0], desc="simulating variants", unit="run", disable=not show, file=sys.stderr
-    ) as bar:
-        for start in range(0, P.shape[0], chunk_size):
-            stop = min(start + chunk_size, P.shape[0])
-            stats[start:stop] = kernel.run_batch(
-                P[start:stop],
-                float(setup.x0[0]),
-                float(setup.x0[1]),
-                setup.n,
-                setup.n_sub,
-                setup.sample_period_s,
-                spec.kind,
-                spec.params,
-                spec.state,
-                spec.model,
-                setup.ref,
-                setup.u_open,
-                sp.noise_std_rad,
-                seeds[start:stop],
-                q,
-                lo,
-                hi,
-                setup.i_start,
-            )
+    with tqdm(total=n_var, desc="simulating variants", unit="run", disable=not show, file=sys.stderr) as bar:
+        for start in range(0, n_var, chunk_size):
+            stop = min(start + chunk_size, n_var)
+            common = (setup.n, setup.n_sub, setup.sample_period_s, spec.kind, spec.params, spec.state,
+                      spec.model, setup.ref, setup.u_open, stds[start:stop], seeds[start:stop], q, lo, hi,
+                      setup.i_start)  # fmt: skip
+            if twin:
+                act = plant.params.twin.actuator
+                stats[start:stop] = kernel_twin.run_twin_batch(
+                    P[start:stop], y0s[start:stop], *common, act.duty_cycle, act.duty_budget_s
+                )
+            else:
+                stats[start:stop] = kernel.run_batch_states(P[start:stop], y0s[start:stop], *common)
             bar.update(stop - start)
-    count = np.maximum(stats[:, kernel.S_COUNT], 1.0)
-    diverged = stats[:, kernel.S_DIVERGED] > 0
-    max_err = np.where(diverged, np.inf, np.degrees(stats[:, kernel.S_MAX_ERR]))
-    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, kernel.S_SUM_SQ] / count)))
+    count = np.maximum(stats[:, K.S_COUNT], 1.0)
+    diverged = stats[:, K.S_DIVERGED] > 0
+    max_err = np.where(diverged, np.inf, np.degrees(stats[:, K.S_MAX_ERR]))
+    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, K.S_SUM_SQ] / count)))
+    peak = np.maximum(stats[:, K.S_MAX_PB], stats[:, K.S_MAX_PT]) if twin else np.full(n_var, np.nan)
     return BatchResult(
         max_error_deg=max_err,
         rms_error_deg=rms,
-        max_abs_input=stats[:, kernel.S_MAX_ABS_U],
-        stop_contact_s=stats[:, kernel.S_CONTACT_SAMPLES] * setup.sample_period_s,
+        max_abs_input=stats[:, K.S_MAX_ABS_U],
+        stop_contact_s=stats[:, K.S_CONTACT_SAMPLES] * setup.sample_period_s,
         diverged=diverged,
         variants=variant_info or {},
+        peak_pressure_pa=peak,
     )

@@ -1,0 +1,1 @@
+"""Experiments: protocols as data, run directories, comparisons, robustness, reports."""

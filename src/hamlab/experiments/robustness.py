@@ -1,0 +1,217 @@
+"""Robustness: one controller against N sampled plant variants, with the batch simulator.
+
+Each variant scales, by independent factors uniform in [1 − spread, 1 + spread] (seeded):
+the load mass, the muscles' stiffness K and damping C, and on the twin also the
+triceps pre-charge (the biceps pre-charge follows, to hold the load at mid as an
+operator would), the oil's bulk modulus and the entrained air. Sensor noise is drawn
+uniform in [0, noise_max]. The controller keeps its nominal model: this measures what
+the thesis could not, how the same controller does on a population of rigs.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.control.registry import make_controller
+from hamlab.errors import ConfigError
+from hamlab.experiments.protocols import Protocol, load_protocol
+from hamlab.experiments.runs import make_plant
+from hamlab.params.models import RigParams
+from hamlab.plant import thesis
+from hamlab.plant import twin_model as tm
+from hamlab.sim.simulator import BatchResult, LimitWarning, simulate_batch
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+FloatArray = npt.NDArray[np.float64]
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+def _scales(n: int, names: tuple[str, ...], spread: float, rng: np.random.Generator) -> dict[str, FloatArray]:
+    return {name: rng.uniform(1 - spread, 1 + spread, n) for name in names}
+
+
+def thesis_plant_variants(
+    params: RigParams, n: int, spread: float, rng: np.random.Generator
+) -> tuple[FloatArray, dict[str, FloatArray]]:
+    s = _scales(n, ("load_mass_scale", "stiffness_scale", "damping_scale"), spread, rng)
+    j = params.joint
+    out = np.tile(thesis.pack(params), (n, 1))
+    m_l = j.load_mass_kg * s["load_mass_scale"]
+    L = j.load_distance_m
+    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
+    out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    for i in (thesis.I_K0, thesis.I_K1, thesis.I_K2):
+        out[:, i] *= s["stiffness_scale"]
+    for i in (thesis.I_C0, thesis.I_C1, thesis.I_C2):
+        out[:, i] *= s["damping_scale"]
+    return np.ascontiguousarray(out), s
+
+
+def twin_variants(
+    params: RigParams, n: int, spread: float, rng: np.random.Generator
+) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
+    """(n, packed) twins, their (n, 6) rest states, and the scale factors by name."""
+    s = _scales(
+        n,
+        (
+            "load_mass_scale",
+            "stiffness_scale",
+            "damping_scale",
+            "precharge_scale",
+            "bulk_modulus_scale",
+            "air_scale",
+        ),
+        spread,
+        rng,
+    )
+    j = params.joint
+    base = tm.pack_twin(params)
+    out = np.tile(base, (n, 1))
+    m_l = j.load_mass_kg * s["load_mass_scale"]
+    L = j.load_distance_m
+    out[:, tm.I_I] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
+    w = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    out[:, tm.I_W] = w
+    for i in (tm.I_KI0, tm.I_KI1, tm.I_KI2, tm.I_KD0, tm.I_KD1, tm.I_KD2):
+        out[:, i] *= s["stiffness_scale"]
+    for i in (tm.I_CI0, tm.I_CI1, tm.I_CI2, tm.I_CD0, tm.I_CD1, tm.I_CD2):
+        out[:, i] *= s["damping_scale"]
+    out[:, tm.I_BETAO] *= s["bulk_modulus_scale"]
+    out[:, tm.I_VAIR0] *= s["air_scale"]
+    f_mid = tm.mid_force_per_pa_m2(params)
+    pt0 = params.twin.precharge.triceps_pa * s["precharge_scale"]
+    pb0 = pt0 + w * math.sqrt(0.5) / (j.muscle_moment_arm_m * f_mid)
+    y0s = np.zeros((n, tm.N_TWIN_STATES))
+    y0s[:, 2] = params.twin.actuator.stroke_m / 2
+    y0s[:, 4], y0s[:, 5] = pb0, pt0
+    for b in range(n):
+        out[b, tm.I_VOIL0B], out[b, tm.I_VOIL0T] = tm.oil_volumes_at_zero_gauge_m3(y0s[b], out[b])
+    return np.ascontiguousarray(out), y0s, s
+
+
+@dataclass
+class RobustnessResult:
+    controller: str
+    plant: str
+    protocol: str
+    tolerance_deg: float
+    batch: BatchResult
+    pressure_rating_pa: float | None = None
+
+    @property
+    def fraction_within(self) -> float:
+        return float(np.mean(self.batch.max_error_deg <= self.tolerance_deg))
+
+    def summary(self) -> dict[str, Any]:
+        e = self.batch.max_error_deg
+        finite = e[np.isfinite(e)]
+        out: dict[str, Any] = {
+            "controller": self.controller,
+            "plant": self.plant,
+            "protocol": self.protocol,
+            "n_variants": int(e.size),
+            "tolerance_deg": self.tolerance_deg,
+            "fraction_within_tolerance": self.fraction_within,
+            "diverged": int(np.sum(self.batch.diverged)),
+            "max_error_deg_quantiles": {
+                f"{q:g}": float(np.quantile(finite, q)) if finite.size else None for q in QUANTILES
+            },
+            "max_error_deg_worst": float(np.max(e)) if e.size else None,
+        }
+        if self.pressure_rating_pa is not None and self.batch.peak_pressure_pa is not None:
+            out["fraction_over_pressure_rating"] = float(
+                np.mean(self.batch.peak_pressure_pa > self.pressure_rating_pa)
+            )
+        return out
+
+    def histogram(self, *, path: str | Path | None = None) -> Figure:
+        from matplotlib.figure import Figure
+
+        e = self.batch.max_error_deg
+        finite = e[np.isfinite(e)]
+        fig = Figure(figsize=(6.0, 3.6), constrained_layout=True)
+        ax = fig.subplots()
+        ax.hist(finite, bins=min(60, max(10, finite.size // 20)), color="#1f77b4", alpha=0.85)
+        ax.axvline(
+            self.tolerance_deg,
+            color="#d62728",
+            ls="--",
+            lw=1.2,
+            label=f"tolerance {self.tolerance_deg:g}°: {100 * self.fraction_within:.1f} % within",
+        )
+        ax.axvline(
+            float(np.median(finite)), color="0.2", ls=":", lw=1.2, label=f"median {np.median(finite):.2f}°"
+        )
+        ax.set_xlabel("maximum tracking error (°)")
+        ax.set_ylabel("plant variants")
+        ax.set_title(f"{self.controller} on {e.size} {self.plant} variants, {self.protocol}", fontsize=10)
+        ax.legend(fontsize=8, frameon=False)
+        ax.grid(alpha=0.3)
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path, dpi=150)
+        return fig
+
+
+def robustness(
+    params: RigParams,
+    controller: str,
+    plant: str = "twin",
+    *,
+    protocol: Protocol | str = "sine-0.1hz",
+    n: int = 1000,
+    spread: float = 0.2,
+    noise_max_deg: float = 0.05,
+    tolerance_deg: float = 3.0,
+    seed: int = 0,
+    progress: bool | None = None,
+) -> RobustnessResult:
+    """Run ``controller`` on ``n`` sampled variants of ``plant`` (see module doc)."""
+    if not (isinstance(n, int) and n >= 1):
+        raise ConfigError(f"number of variants n = {n!r} must be an integer >= 1")
+    if not 0 <= spread < 1:
+        raise ConfigError(f"spread = {spread!r} must lie in [0, 1)")
+    if not (math.isfinite(noise_max_deg) and noise_max_deg >= 0):
+        raise ConfigError(f"noise_max_deg = {noise_max_deg!r} must be >= 0")
+    if not (math.isfinite(tolerance_deg) and tolerance_deg > 0):
+        raise ConfigError(f"tolerance_deg = {tolerance_deg!r} must be > 0")
+    proto = load_protocol(protocol) if isinstance(protocol, str | Path) else protocol
+    runs = proto.runs()
+    if len(runs) != 1:
+        raise ConfigError(f"robustness runs one reference; protocol {proto.name!r} is a sweep")
+    _, reference = runs[0]
+    rng = np.random.default_rng(seed)
+    the_plant = make_plant(plant, params)
+    if plant == "twin":
+        P, y0s, scales = twin_variants(params, n, spread, rng)
+    else:
+        P, scales = thesis_plant_variants(params, n, spread, rng)
+        y0s = None
+    noise = np.radians(rng.uniform(0.0, noise_max_deg, n))
+    scales["noise_std_deg"] = np.degrees(noise)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LimitWarning)
+        batch = simulate_batch(
+            the_plant,
+            make_controller(controller, params, plant),
+            reference,
+            P,
+            duration_s=proto.duration_s,
+            initial_states=y0s,
+            noise_std_rad=noise,
+            transient_s=proto.transient_s,
+            seed=seed,
+            variant_info=scales,
+            progress=progress,
+        )
+    rating = params.twin.max_pressure_pa if plant == "twin" else None
+    return RobustnessResult(controller, plant, proto.name, tolerance_deg, batch, rating)
