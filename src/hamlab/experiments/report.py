@@ -198,13 +198,20 @@ def reproduce_thesis(
     steps.update()
     sweep = load_protocol("sweep")
     rows: dict[str, list[tuple[float, float]]] = {}
+    rod_speed: dict[str, float] = {}
+    v0 = rig.twin.actuator.no_load_speed_m_per_s
+    freqs = sweep.frequencies_hz or []
     for c in controllers:
         recs = run_protocol(sweep, c, "twin", rig=rig)
-        rows[c] = [
-            (f, rec.metrics["max_error_deg"]) for f, rec in zip(sweep.frequencies_hz or [], recs, strict=True)
-        ]
+        rows[c] = [(f, rec.metrics["max_error_deg"]) for f, rec in zip(freqs, recs, strict=True)]
+        if c == "backstepping":
+            rod_speed = {
+                f"{f:g}": float(np.max(np.abs(rec.result.extra["rod_speed_m_per_s"])) / v0)
+                for f, rec in zip(freqs, recs, strict=True)
+            }
     _sweep_figure(rows, out / "sweep_error_vs_frequency.png")
     summary["sweep"] = {c: {f"{f:g}": e for f, e in pts} for c, pts in rows.items()}
+    summary["sweep"]["backstepping_peak_rod_speed_fraction_of_no_load"] = rod_speed
     steps.update()
     rob = {
         c: robustness(rig, c, "twin", n=n_variants, tolerance_deg=3.0, seed=1, progress=False)
