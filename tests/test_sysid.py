@@ -277,8 +277,22 @@ def test_cli_identify_characterize_calibrate(tmp_path: Path, capsys: pytest.Capt
     )
     data = json.loads(capsys.readouterr().out)
     assert {"params", "rmse_n", "rmse_pct_of_max"} <= set(data)
-    assert main(["characterize", "hanging", "--steady", str(example_path("hanging_steady")), "--json"]) == 0
+    assert (
+        main(
+            [
+                "characterize",
+                "hanging",
+                "--steady",
+                str(example_path("hanging_steady")),
+                "--json",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     assert "stiffness_inflation" in json.loads(capsys.readouterr().out)
+    assert (tmp_path / "hanging_stiffness.png").is_file()
     assert (
         main(
             [

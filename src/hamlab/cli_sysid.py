@@ -201,6 +201,20 @@ def characterize_hanging(steady: Path, transient: Path | None, as_json: bool, ou
         for ph, c in damping.items():
             result[f"damping_{ph}"] = c
     result["data"] = [str(steady)] + ([str(transient)] if transient else [])
+    if out is not None:
+        from hamlab.sysid.plots import hanging_plot
+
+        png = out / "hanging_stiffness.png"
+        hanging_plot(
+            {
+                ph: (f.x_samples_m, f.k_samples_n_per_m)
+                for ph, f in fits.items()
+                if f.x_samples_m is not None and f.k_samples_n_per_m is not None
+            },
+            {ph: f.stiffness for ph, f in fits.items()},
+            path=png,
+        )
+        result["png"] = str(png)
     _emit(result, as_json, out, "hanging_fit")
 
 

@@ -172,6 +172,8 @@ class PhaseFit:
     a2_n_per_m3: float
     r2: float
     contractile_force_n: dict[float, float]
+    x_samples_m: FloatArray | None = None
+    k_samples_n_per_m: FloatArray | None = None
 
     def stiffness(self, x: FloatArray) -> FloatArray:
         return self.a0_n_per_m + x * (self.a1_n_per_m2 + x * self.a2_n_per_m3)
@@ -210,7 +212,7 @@ def fit_hanging_steady(
         k_fit = a0 + a1 * x[ok] + a2 * x[ok] ** 2
         sst = float(np.sum((k_samples - k_samples.mean()) ** 2))
         r2_k = 1.0 - float(np.sum((k_samples - k_fit) ** 2)) / sst if sst > 0 else 1.0
-        out[ph] = PhaseFit(float(a0), float(a1), float(a2), r2_k, fc)
+        out[ph] = PhaseFit(float(a0), float(a1), float(a2), r2_k, fc, x[ok], k_samples)
     if not out:
         raise DataError("hanging steady states: no rows with phase 'inflation' or 'deflation'")
     return out

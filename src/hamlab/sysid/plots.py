@@ -85,3 +85,31 @@ def force_map_plot(
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=150)
     return fig
+
+
+def hanging_plot(
+    samples: dict[str, tuple[FloatArray, FloatArray]],
+    fits: dict[str, Callable[[FloatArray], FloatArray]],
+    *,
+    path: str | Path | None = None,
+) -> Figure:
+    """K(x) per phase: the stiffness each steady state implies, and the fitted quadratic."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 3.8), constrained_layout=True)
+    ax = fig.subplots()
+    colours = {"inflation": "#d62728", "deflation": "#1f77b4"}
+    for phase, (x, k) in samples.items():
+        c = colours.get(phase, "0.3")
+        ax.plot(x * 1e3, k, "o", ms=3, color=c, label=f"{phase}: steady states")
+        xx = np.linspace(float(np.min(x)), float(np.max(x)), 100)
+        ax.plot(xx * 1e3, fits[phase](xx), "-", color=c, lw=1.2, label=f"{phase}: K(x) fit")
+    ax.set_xlabel("displacement x (mm)")
+    ax.set_ylabel("stiffness K (N/m)")
+    ax.set_title("hanging-mass tests: stiffness against displacement", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=False)
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=150)
+    return fig
