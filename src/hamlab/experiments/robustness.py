@@ -45,10 +45,9 @@ def thesis_plant_variants(
     s = _scales(n, ("load_mass_scale", "stiffness_scale", "damping_scale"), spread, rng)
     j = params.joint
     out = np.tile(thesis.pack(params), (n, 1))
-    m_l = j.load_mass_kg * s["load_mass_scale"]
-    L = j.load_distance_m
-    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
-    out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    out[:, thesis.I_INERTIA], out[:, thesis.I_W] = j.inertia_and_gravity_torque(
+        j.load_mass_kg * s["load_mass_scale"]
+    )
     for i in (thesis.I_K0, thesis.I_K1, thesis.I_K2):
         out[:, i] *= s["stiffness_scale"]
     for i in (thesis.I_C0, thesis.I_C1, thesis.I_C2):
@@ -76,10 +75,7 @@ def twin_variants(
     j = params.joint
     base = tm.pack_twin(params)
     out = np.tile(base, (n, 1))
-    m_l = j.load_mass_kg * s["load_mass_scale"]
-    L = j.load_distance_m
-    out[:, tm.I_I] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
-    w = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    out[:, tm.I_I], w = j.inertia_and_gravity_torque(j.load_mass_kg * s["load_mass_scale"])
     out[:, tm.I_W] = w
     for i in (tm.I_KI0, tm.I_KI1, tm.I_KI2, tm.I_KD0, tm.I_KD1, tm.I_KD2):
         out[:, i] *= s["stiffness_scale"]

@@ -12,6 +12,7 @@ import math
 from typing import Literal, Self
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import Field, model_validator
 
 from hamlab.errors import ConfigError
@@ -125,21 +126,26 @@ class JointParams(_Params):
             )
         return self
 
+    def inertia_and_gravity_torque(
+        self, load_mass_kg: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """I of (3.13) and the peak gravity torque W = (M_l L + M_f L/2) g of (3.12), for
+        one or many load masses (the one place these formulas are written)."""
+        m_l = np.asarray(load_mass_kg, dtype=float)
+        L = self.load_distance_m
+        inertia = self.forearm_mass_kg * L * L / 3.0 + m_l * self.load_disk_radius_m**2 / 2.0 + m_l * L * L
+        torque = (m_l * L + self.forearm_mass_kg * L / 2.0) * self.gravity_m_per_s2
+        return inertia, torque
+
     @property
     def inertia_kg_m2(self) -> float:
         """I of eq. (3.13): forearm rod about its end plus the load disk at distance L."""
-        L = self.load_distance_m
-        return (
-            self.forearm_mass_kg * L * L / 3.0
-            + self.load_mass_kg * self.load_disk_radius_m**2 / 2.0
-            + self.load_mass_kg * L * L
-        )
+        return float(self.inertia_and_gravity_torque(self.load_mass_kg)[0])
 
     @property
     def gravity_torque_n_m(self) -> float:
         """Peak gravity torque (M_l g L + M_f g L/2) of eq. (3.12)."""
-        L = self.load_distance_m
-        return (self.load_mass_kg * L + self.forearm_mass_kg * L / 2.0) * self.gravity_m_per_s2
+        return float(self.inertia_and_gravity_torque(self.load_mass_kg)[1])
 
 
 class InputLimits(_Params):

@@ -392,12 +392,10 @@ def thesis_variants(
         for name in ("load_mass_scale", "k0_scale", "k1_scale", "k2_scale")
     }
     j = params.joint
-    base = thesis.pack(params)
-    out = np.tile(base, (n, 1))
-    m_l = j.load_mass_kg * scales["load_mass_scale"]
-    L = j.load_distance_m
-    out[:, thesis.I_INERTIA] = j.forearm_mass_kg * L**2 / 3 + m_l * j.load_disk_radius_m**2 / 2 + m_l * L**2
-    out[:, thesis.I_W] = (m_l * L + j.forearm_mass_kg * L / 2) * j.gravity_m_per_s2
+    out = np.tile(thesis.pack(params), (n, 1))
+    out[:, thesis.I_INERTIA], out[:, thesis.I_W] = j.inertia_and_gravity_torque(
+        j.load_mass_kg * scales["load_mass_scale"]
+    )
     out[:, thesis.I_K0] *= scales["k0_scale"]
     out[:, thesis.I_K1] *= scales["k1_scale"]
     out[:, thesis.I_K2] *= scales["k2_scale"]
