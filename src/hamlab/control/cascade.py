@@ -45,7 +45,7 @@ from hamlab.plant import twin_model as tm
 # Packed controller parameters and state.
 K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_TS, K_LAW = range(9)
 K_ADAPTIVE = 9  # the adaptive law's 4 parameters start here
-S_XD, S_UD, S_INIT, S_PB, S_PT, S_THETA = range(6)
+S_XD, S_UD, S_INIT, S_PB, S_PT, S_SLOPE, S_THETA = range(7)
 
 
 @jit
@@ -67,7 +67,10 @@ def cascade_step(
     else:
         u_d = adaptive_step(cp[K_ADAPTIVE:], cst[S_THETA:], theta, omega, r, rd, rdd, model, cp[K_TS])
     u_d = min(max(u_d, cp[K_UMIN]), cp[K_UMAX])
-    x_d, pb, pt = tm.allocate_rod_position_m(theta, u_d, cst[S_XD], cst[S_PB], cst[S_PT], twin)
+    x_d, pb, pt, slope = tm.allocate_rod_position_m(
+        theta, u_d, cst[S_XD], cst[S_PB], cst[S_PT], twin, cst[S_SLOPE]
+    )
+    cst[S_SLOPE] = slope
     cst[S_PB] = pb
     cst[S_PT] = pt
     rate = (x_d - cst[S_XD]) / cp[K_TS] if cst[S_INIT] == 1.0 else 0.0
@@ -127,7 +130,7 @@ class TwinBackstepping(Controller):
         )
         self._model = thesis.pack(self.model)
         self._twin = tm.pack_twin(self.model)
-        self._state = np.zeros(6)
+        self._state = np.zeros(7)
         self.reset()
 
     @property
@@ -148,6 +151,7 @@ class TwinBackstepping(Controller):
         self._state[S_UD] = 0.0
         self._state[S_INIT] = 0.0
         self._state[S_THETA] = 0.0
+        self._state[S_SLOPE] = 0.0
         self._state[S_PB], self._state[S_PT] = tm.precharge_pa(self.model)
 
     def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:

@@ -258,13 +258,15 @@ def allocate_rod_position_m(
     pb_guess: float,
     pt_guess: float,
     p: FloatArray,
-) -> tuple[float, float, float]:
+    slope_guess: float = 0.0,
+) -> tuple[float, float, float, float]:
     """The chain's static inverse: the rod position that delivers U = F_ct − F_cb at θ.
 
-    Returns (x_a, p_b, p_t). U falls monotonically as the rod pushes (biceps pressure up,
-    triceps down), so a secant search from the warm start ``x_guess`` (with the line
-    pressures warm-started too) converges in a few steps; it falls back to bisection if
-    a step leaves the bracket. Outside the reachable range the nearest end of the stroke
+    Returns (x_a, p_b, p_t, dU/dx_a), the last for warm-starting the next call. U falls
+    monotonically as the rod pushes (biceps pressure up, triceps down), so a secant
+    search from the warm start ``x_guess`` (line pressures and, when given, the last
+    slope ``slope_guess`` warm-started too) converges in a step or two; it falls back to
+    bisection if a step leaves the bracket. Outside the reachable range the nearest end of the stroke
     is returned (the actuator's limit).
     """
     lo = 0.0
@@ -273,19 +275,23 @@ def allocate_rod_position_m(
     pb, pt = static_pressures_pa(theta, x, p, pb_guess, pt_guess)
     fb, ft = contractile_forces_n(theta, pb, pt, p)
     g = ft - fb - u_desired_n
-    h = 1e-5 if x < hi - 1e-5 else -1e-5
-    x1 = x + h
+    if slope_guess < 0.0:  # the last sample's dU/dx: one Newton step instead of a probe
+        x1 = min(max(x - g / slope_guess, lo), hi)
+        if x1 == x:
+            x1 = x + (1e-7 if x < hi else -1e-7)
+    else:
+        x1 = x + (1e-5 if x < hi - 1e-5 else -1e-5)
     pb1, pt1 = static_pressures_pa(theta, x1, p, pb, pt)
     fb, ft = contractile_forces_n(theta, pb1, pt1, p)
     g1 = ft - fb - u_desired_n
     for _ in range(60):
+        slope = (g1 - g) / (x1 - x) if x1 != x else slope_guess
         if abs(g1) < 1e-3:
-            return x1, pb1, pt1
+            return x1, pb1, pt1, slope
         if g1 > 0.0:
             lo = max(lo, x1)
         else:
             hi = min(hi, x1)
-        slope = (g1 - g) / (x1 - x) if x1 != x else 0.0
         x_new = x1 - g1 / slope if slope < 0.0 else 0.5 * (lo + hi)
         if not (lo <= x_new <= hi):
             if x_new > hi and hi == p[I_STROKE]:
@@ -300,8 +306,8 @@ def allocate_rod_position_m(
         fb, ft = contractile_forces_n(theta, pb1, pt1, p)
         g1 = ft - fb - u_desired_n
         if (x1 == p[I_STROKE] and g1 > 0.0) or (x1 == 0.0 and g1 < 0.0) or hi - lo < 1e-12:
-            return x1, pb1, pt1
-    return x1, pb1, pt1
+            return x1, pb1, pt1, slope_guess
+    return x1, pb1, pt1, slope_guess
 
 
 # -- packing --------------------------------------------------------------------------------
