@@ -39,7 +39,25 @@ def _cache_dir() -> Path:
     return root / sub / _source_fingerprint()
 
 
+def _prune(cache_dir: Path, keep: int = 4) -> None:
+    """Drop caches of older hamlab sources (each source change makes a new directory)."""
+    import shutil
+
+    try:
+        siblings = sorted(
+            (d for d in cache_dir.parent.iterdir() if d.is_dir() and d != cache_dir),
+            key=lambda d: d.stat().st_mtime,
+            reverse=True,
+        )
+        for old in siblings[keep - 1 :]:
+            shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        pass  # another process may be pruning too, or the directory is read-only
+
+
 CACHE_DIR = _cache_dir()
+if CACHE_DIR.parent.is_dir():
+    _prune(CACHE_DIR)
 setattr(numba.config, "CACHE_DIR", str(CACHE_DIR))  # noqa: B010 (untyped module attribute)
 
 JIT_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy"}

@@ -209,10 +209,9 @@ def track(
 
     overrides: dict[str, Any] = {}
     if sample_period is not None:
-        overrides["controller"] = {
-            "backstepping": {"sample_period_s": sample_period},
-            "pid": {"sample_period_s": sample_period},
-        }
+        every = {"sample_period_s": sample_period}
+        overrides["controller"] = {"backstepping": dict(every), "pid": dict(every), "adaptive": dict(every)}
+        overrides["twin"] = {"pid": dict(every)}
     if gain is not None:
         overrides.setdefault("controller", {}).setdefault("backstepping", {})["gain"] = gain
     if noise is not None:

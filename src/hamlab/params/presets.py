@@ -76,7 +76,6 @@ def load_preset(name_or_path: str | Path = "thesis", **overrides: Any) -> RigPar
         if not isinstance(base_name, str):
             raise ConfigError(f"{text_name}: field 'extends' = {base_name!r} must be a preset name (string)")
         data = merge_overrides(_builtin_dict(base_name), user)
-        data.setdefault("name", path.stem)
         if "name" not in user:
             data["name"] = path.stem
         source = text_name
