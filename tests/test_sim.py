@@ -244,3 +244,27 @@ def test_thesis_case_backstepping_beats_pid(rig: RigParams) -> None:
     assert bs.max_error_deg < 0.1
     assert pid.max_error_deg > 10 * bs.max_error_deg
     assert bs.max_error_pct_of_range == pytest.approx(100 * bs.max_error_deg / 40.0)
+
+
+def test_a_plain_python_controller_runs_through_the_same_simulate(rig: RigParams) -> None:
+    """A user's controller without a compiled kernel is simulated by the Python loop."""
+    from hamlab.control import Controller, Measurement, ReferenceSample
+
+    class Proportional(Controller):
+        name = "my-p"
+
+        def __init__(self) -> None:
+            super().__init__(0.001)
+            self.hold = ThesisPlant(rig).equilibrium_input_n(0.0)
+
+        def reset(self, *, seed: int | None = None) -> None:
+            pass
+
+        def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
+            return self.hold - 300.0 * (reference.angle_rad - measurement.theta_rad)
+
+    res = simulate(
+        ThesisPlant(rig), Proportional(), Step(math.radians(5.0), 0.5), duration_s=3.0, transient_s=2.0
+    )
+    assert res.info["controller"] == "my-p"
+    assert 0 < res.metrics.max_error_deg < 5.0

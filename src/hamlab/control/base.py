@@ -73,7 +73,11 @@ class Controller(abc.ABC):
         """One sample: the plant input to hold until the next sample."""
 
     def kernel_spec(self) -> KernelSpec:
-        """The compiled loop's description of this controller (fresh initial state)."""
+        """The compiled loop's description of this controller, with its current state.
+
+        Controllers written in plain Python need not provide one: the simulator then runs
+        them in its plain-Python loop (slower, same results).
+        """
         raise NotImplementedError(f"{type(self).__name__} cannot run in the compiled simulator")
 
     def bumpless_start(self, output: float, measurement: Measurement, reference: ReferenceSample) -> None:

@@ -171,6 +171,22 @@ def simulate(
         initial_state=initial_state,
         transient_s=transient_s,
     )
+    try:
+        controller.kernel_spec()
+    except NotImplementedError:  # a controller in plain Python: the plain-Python loop runs it
+        from hamlab.sim.reference_loop import simulate_python
+
+        return simulate_python(
+            plant,
+            controller,
+            reference,
+            duration_s=duration_s,
+            sensor=sensor,
+            seed=seed,
+            initial_state=initial_state,
+            transient_s=transient_s,
+            hold_start=hold_start,
+        )
     _start_controller(controller, plant, setup, hold_start, seed)
     spec = controller.kernel_spec()
     sp = setup.sensor
