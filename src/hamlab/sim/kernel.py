@@ -54,6 +54,28 @@ N_STATS = 10
 
 
 @jit
+def sensor_noise(noise: FloatArray, k: int, noise_std: float) -> float:
+    """The k-th noise sample: from ``noise`` if given, else drawn (seeded by the caller)."""
+    if noise.shape[0] > 0:
+        return float(noise[k])
+    if noise_std > 0.0:
+        return float(np.random.normal(0.0, noise_std))  # noqa: NPY002 (numba: per-thread state)
+    return 0.0
+
+
+@jit
+def track_error(stats: FloatArray, k: int, i_start: int, r: float, theta: float) -> None:
+    """Reference range and, inside the metrics window, max and squared tracking error."""
+    stats[S_REF_MIN] = min(stats[S_REF_MIN], r)
+    stats[S_REF_MAX] = max(stats[S_REF_MAX], r)
+    if k >= i_start:
+        e = abs(r - theta)
+        stats[S_MAX_ERR] = max(stats[S_MAX_ERR], e)
+        stats[S_SUM_SQ] += e * e
+        stats[S_COUNT] += 1.0
+
+
+@jit
 def run_core(
     theta0: float,
     omega0: float,
@@ -84,15 +106,8 @@ def run_core(
     dt = ts / n_sub
     theta = theta0
     omega = omega0
-    have_noise = noise.shape[0] > 0
     for k in range(n + 1):
-        if have_noise:
-            nz = noise[k]
-        elif noise_std > 0.0:
-            nz = np.random.normal(0.0, noise_std)  # noqa: NPY002 (numba: per-thread state)
-        else:
-            nz = 0.0
-        ym, vm = measure(theta, omega, nz, q, qst)
+        ym, vm = measure(theta, omega, sensor_noise(noise, k, noise_std), q, qst)
         r = ref[k, 0]
         if kind == KIND_OPEN_LOOP:
             u = u_open[k]
@@ -112,13 +127,7 @@ def run_core(
             out[k, C_U_CMD] = u
             out[k, C_U_APP] = ua
             out[k, C_CONTACT] = contact
-        stats[S_REF_MIN] = min(stats[S_REF_MIN], r)
-        stats[S_REF_MAX] = max(stats[S_REF_MAX], r)
-        if k >= i_start:
-            e = abs(r - theta)
-            stats[S_MAX_ERR] = max(stats[S_MAX_ERR], e)
-            stats[S_SUM_SQ] += e * e
-            stats[S_COUNT] += 1.0
+        track_error(stats, k, i_start, r, theta)
         stats[S_CONTACT_SAMPLES] += contact
         if k < n:
             stats[S_MAX_ABS_U] = max(stats[S_MAX_ABS_U], abs(ua))

@@ -23,6 +23,18 @@ from hamlab.control.pid import pid_step
 from hamlab.hydraulics.actuator import duty_budget_update
 from hamlab.plant import thesis
 from hamlab.plant import twin_model as tm
+from hamlab.sim import kernel
+from hamlab.sim.kernel import (
+    S_CONTACT_SAMPLES,
+    S_DIVERGED,
+    S_EFFORT,
+    S_FINAL_THETA,
+    S_MAX_ABS_U,
+    S_REF_MAX,
+    S_REF_MIN,
+    sensor_noise,
+    track_error,
+)
 from hamlab.sim.sensor import measure
 
 FloatArray = npt.NDArray[np.float64]
@@ -46,17 +58,9 @@ FloatArray = npt.NDArray[np.float64]
     C_ROD_TARGET,
 ) = range(16)
 N_COLS = 16
+# The first statistics are the thesis kernel's, at the same places (``track_error``
+# writes them); the twin's monitors follow.
 (
-    S_MAX_ERR,
-    S_SUM_SQ,
-    S_COUNT,
-    S_CONTACT_SAMPLES,
-    S_MAX_ABS_U,
-    S_EFFORT,
-    S_DIVERGED,
-    S_REF_MIN,
-    S_REF_MAX,
-    S_FINAL_THETA,
     S_MAX_PB,
     S_MAX_PT,
     S_MIN_P,
@@ -66,8 +70,8 @@ N_COLS = 16
     S_OVER_PRESSURE_SAMPLES,
     S_OVER_HOLDING_SAMPLES,
     S_MAX_ABS_U_FORCE,
-) = range(19)
-N_STATS = 19
+) = range(kernel.N_STATS, kernel.N_STATS + 9)
+N_STATS = kernel.N_STATS + 9
 
 
 @jit
@@ -109,15 +113,8 @@ def run_twin_core(
     twin_model = model[n_model:]
     duty = duty_capacity_s
     p_max = p[tm.I_PMAX]
-    have_noise = noise.shape[0] > 0
     for k in range(n + 1):
-        if have_noise:
-            nz = noise[k]
-        elif noise_std > 0.0:
-            nz = np.random.normal(0.0, noise_std)  # noqa: NPY002 (numba: per-thread state)
-        else:
-            nz = 0.0
-        ym, vm = measure(y[0], y[1], nz, q, qst)
+        ym, vm = measure(y[0], y[1], sensor_noise(noise, k, noise_std), q, qst)
         r = ref[k, 0]
         u_des = np.nan
         x_des = np.nan
@@ -153,13 +150,7 @@ def run_twin_core(
             out[k, C_U_DESIRED] = u_des
             out[k, C_DUTY] = duty
             out[k, C_ROD_TARGET] = x_des
-        stats[S_REF_MIN] = min(stats[S_REF_MIN], r)
-        stats[S_REF_MAX] = max(stats[S_REF_MAX], r)
-        if k >= i_start:
-            e = abs(r - y[0])
-            stats[S_MAX_ERR] = max(stats[S_MAX_ERR], e)
-            stats[S_SUM_SQ] += e * e
-            stats[S_COUNT] += 1.0
+        track_error(stats, k, i_start, r, y[0])
         stats[S_CONTACT_SAMPLES] += contact
         stats[S_MAX_PB] = max(stats[S_MAX_PB], y[4])
         stats[S_MAX_PT] = max(stats[S_MAX_PT], y[5])

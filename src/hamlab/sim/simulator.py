@@ -494,16 +494,16 @@ def simulate_batch(
             else:
                 stats[start:stop] = kernel.run_batch_states(P[start:stop], y0s[start:stop], *common)
             bar.update(stop - start)
-    count = np.maximum(stats[:, K.S_COUNT], 1.0)
-    diverged = stats[:, K.S_DIVERGED] > 0
-    max_err = np.where(diverged, np.inf, np.degrees(stats[:, K.S_MAX_ERR]))
-    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, K.S_SUM_SQ] / count)))
+    count = np.maximum(stats[:, kernel.S_COUNT], 1.0)
+    diverged = stats[:, kernel.S_DIVERGED] > 0
+    max_err = np.where(diverged, np.inf, np.degrees(stats[:, kernel.S_MAX_ERR]))
+    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, kernel.S_SUM_SQ] / count)))
     peak = np.maximum(stats[:, K.S_MAX_PB], stats[:, K.S_MAX_PT]) if twin else np.full(n_var, np.nan)
     return BatchResult(
         max_error_deg=max_err,
         rms_error_deg=rms,
-        max_abs_input=stats[:, K.S_MAX_ABS_U],
-        stop_contact_s=stats[:, K.S_CONTACT_SAMPLES] * setup.sample_period_s,
+        max_abs_input=stats[:, kernel.S_MAX_ABS_U],
+        stop_contact_s=stats[:, kernel.S_CONTACT_SAMPLES] * setup.sample_period_s,
         diverged=diverged,
         variants=variant_info or {},
         peak_pressure_pa=peak,
