@@ -41,8 +41,11 @@ def get_field(params: RigParams, path: str) -> float:
         if not hasattr(obj, part):
             raise ConfigError(f"calibration parameter {path!r}: no field {part!r} here")
         obj = getattr(obj, part)
-    if not isinstance(obj, float | int) or isinstance(obj, bool):
-        raise ConfigError(f"calibration parameter {path!r} is not a number (got {type(obj).__name__})")
+    if not isinstance(obj, float):
+        kind = "an integer" if isinstance(obj, int) and not isinstance(obj, bool) else type(obj).__name__
+        raise ConfigError(
+            f"calibration parameter {path!r} is {kind}: only real-valued fields can be calibrated"
+        )
     if not obj > 0:
         raise ConfigError(f"calibration parameter {path!r} = {obj!r}: only positive fields can be calibrated")
     return float(obj)
