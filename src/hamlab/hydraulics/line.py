@@ -43,6 +43,14 @@ def air_volume_m3(p_pa: float, v_air0_m3: float, p_atm_pa: float) -> float:
 
 
 @jit
+def _oil_volume_m3(
+    p_pa: float, v_motion_m3: float, v_tube0_m3: float, beta_tube_pa: float, v_air: float
+) -> float:
+    """The oil the container holds at p: container (tube swollen) less the air."""
+    return v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - v_air
+
+
+@jit
 def oil_volume_at_zero_gauge_m3(
     p_pa: float,
     v_motion_m3: float,
@@ -53,7 +61,9 @@ def oil_volume_at_zero_gauge_m3(
     p_atm_pa: float,
 ) -> float:
     """V_oil0 = V_oil(p) e^(p/β_o): the line's oil mass, as a volume at zero gauge."""
-    v_oil = v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - air_volume_m3(p_pa, v_air0_m3, p_atm_pa)
+    v_oil = _oil_volume_m3(
+        p_pa, v_motion_m3, v_tube0_m3, beta_tube_pa, air_volume_m3(p_pa, v_air0_m3, p_atm_pa)
+    )
     return v_oil * math.exp(p_pa / beta_oil_pa)
 
 
@@ -70,7 +80,7 @@ def line_compliance_m3_per_pa(
     """C(p) = V_tube0/β_tube + V_oil(p)/β_o + V_air0 p_atm/(p + p_atm)² (m³/Pa)."""
     pa = _abs_pressure(p_pa, p_atm_pa)
     v_air = v_air0_m3 * p_atm_pa / pa
-    v_oil = v_motion_m3 + v_tube0_m3 * p_pa / beta_tube_pa - v_air
+    v_oil = _oil_volume_m3(p_pa, v_motion_m3, v_tube0_m3, beta_tube_pa, v_air)
     return v_tube0_m3 / beta_tube_pa + v_oil / beta_oil_pa + v_air0_m3 * p_atm_pa / (pa * pa)
 
 

@@ -162,15 +162,6 @@ def simulate(
     >>> bool(res.metrics.max_error_deg < 0.5)
     True
     """
-    setup = prepare(
-        plant,
-        controller,
-        reference,
-        duration_s=duration_s,
-        sensor=sensor,
-        initial_state=initial_state,
-        transient_s=transient_s,
-    )
     try:
         controller.kernel_spec()
     except NotImplementedError:  # a controller in plain Python: the plain-Python loop runs it
@@ -187,6 +178,15 @@ def simulate(
             transient_s=transient_s,
             hold_start=hold_start,
         )
+    setup = prepare(
+        plant,
+        controller,
+        reference,
+        duration_s=duration_s,
+        sensor=sensor,
+        initial_state=initial_state,
+        transient_s=transient_s,
+    )
     _start_controller(controller, plant, setup, hold_start, seed)
     spec = controller.kernel_spec()
     sp = setup.sensor
