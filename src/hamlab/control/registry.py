@@ -11,6 +11,8 @@ from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams
 
 CONTROLLER_NAMES = ("backstepping", "adaptive", "pid")
+#: The plants every controller is built for.
+PLANT_NAMES = ("thesis", "twin")
 
 
 def twin_pid(params: RigParams) -> PID:

@@ -20,7 +20,7 @@ _JSON = click.option("--json", "as_json", is_flag=True, help="Print exactly one 
 
 
 def _emit(data: dict[str, Any], as_json: bool, out: Path | None, name: str) -> None:
-    from hamlab.cli import _jsonable
+    from hamlab.cli._common import _jsonable
 
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -8,16 +8,14 @@ from typing import Any
 
 import click
 
-_PLANT = click.option("--plant", type=click.Choice(["thesis", "twin"]), default="twin", show_default=True)
-_PRESET = click.option("--preset", default="thesis", show_default=True, metavar="NAME|FILE.toml")
-_JSON = click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
-_CONTROLLERS = ("backstepping", "adaptive", "pid")
+from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PLANT_CHOICE, PRESET_OPTION, dump_json
+from hamlab.control.registry import CONTROLLER_NAMES
 
-
-def _dump(data: Any) -> str:
-    from hamlab.cli import _jsonable
-
-    return json.dumps(_jsonable(data))
+_PLANT = click.option("--plant", type=PLANT_CHOICE, default="twin", show_default=True)
+_PRESET = PRESET_OPTION
+_JSON = JSON_OPTION
+_CONTROLLERS = CONTROLLER_NAMES
+_dump = dump_json
 
 
 @click.command()
@@ -31,7 +29,7 @@ def protocols() -> None:
 
 @click.command()
 @click.argument("protocol", metavar="PROTOCOL|FILE.toml")
-@click.option("--controller", type=click.Choice(_CONTROLLERS), default="backstepping", show_default=True)
+@click.option("--controller", type=CONTROLLER_CHOICE, default="backstepping", show_default=True)
 @_PLANT
 @_PRESET
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -141,7 +139,7 @@ def compare(
 
 
 @click.command("robustness")
-@click.option("--controller", type=click.Choice(_CONTROLLERS), default="backstepping", show_default=True)
+@click.option("--controller", type=CONTROLLER_CHOICE, default="backstepping", show_default=True)
 @_PLANT
 @_PRESET
 @click.option("--protocol", default="sine-0.1hz", show_default=True, metavar="PROTOCOL|FILE.toml")

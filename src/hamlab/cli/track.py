@@ -1,50 +1,22 @@
-"""The ``hamlab`` command line (click). Degrees appear here, at the edge, and nowhere inside.
-
-Every user error (bad flag, bad preset field, bad data file) ends as one line on stderr,
-``hamlab: error: ...``, and a non-zero exit: 2 for usage errors, 1 for the rest.
-"""
+"""``hamlab track``, ``hamlab presets`` and ``hamlab twin info``. Degrees appear here, at the
+edge, and nowhere inside."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 import warnings
 from pathlib import Path
 from typing import Any
 
 import click
 
-from hamlab.errors import ConfigError, HamlabError
+from hamlab.cli._common import PLANT_CHOICE, _finite, _jsonable
+from hamlab.control.registry import CONTROLLER_NAMES
+from hamlab.errors import ConfigError
 
 
-def _finite(_ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
-    if value is not None and not math.isfinite(value):
-        raise click.BadParameter(f"{value!r} is not a finite number", param=param)
-    return value
-
-
-def _jsonable(obj: Any) -> Any:
-    """Replace non-finite floats by None so the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
-@click.version_option(package_name="hamlab")
-def cli() -> None:
-    """hamlab: hydraulic artificial muscles in antagonistic pairs.
-
-    Models, fast closed-loop simulation and control of the OHAM elbow rig of the thesis.
-    """
-
-
-@cli.command()
+@click.command()
 @click.option(
     "--preset",
     default="thesis",
@@ -54,7 +26,7 @@ def cli() -> None:
 )
 @click.option(
     "--plant",
-    type=click.Choice(["thesis", "twin"]),
+    type=PLANT_CHOICE,
     default="thesis",
     show_default=True,
     help="thesis: the elbow of eq. (3.12), driven by U (N). twin: the rig's hydraulic chain, "
@@ -62,7 +34,7 @@ def cli() -> None:
 )
 @click.option(
     "--controller",
-    type=click.Choice(["backstepping", "adaptive", "pid", "open-loop"]),
+    type=click.Choice([*CONTROLLER_NAMES, "open-loop"]),
     default="backstepping",
     show_default=True,
     help="Controller.",
@@ -279,7 +251,7 @@ def track(
         click.echo(f"  wrote {summary['csv']}, {summary['png']}, {summary['metrics_json']}")
 
 
-@cli.command()
+@click.command()
 @click.argument("name", required=False)
 def presets(name: str | None) -> None:
     """List the built-in presets, or print one (a template for your own TOML)."""
@@ -297,7 +269,7 @@ def presets(name: str | None) -> None:
     click.echo((resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8"), nl=False)
 
 
-@cli.group()
+@click.group()
 def twin() -> None:
     """The rig twin: the hydraulic actuation chain of the thesis rig."""
 
@@ -348,39 +320,3 @@ def twin_info(preset: str, as_json: bool) -> None:
         f"{data['effective_bulk_modulus_biceps_pa'] / 1e6:.0f} MPa, triceps line "
         f"{data['effective_bulk_modulus_triceps_pa'] / 1e6:.0f} MPa"
     )
-
-
-def _register() -> None:
-    from hamlab.cli_experiments import compare, protocols, reproduce, rerun, robustness_cmd, run
-    from hamlab.cli_sysid import calibrate, characterize, identify
-
-    for command in (identify, characterize, calibrate, protocols, run, rerun, compare, reproduce):
-        cli.add_command(command)
-    cli.add_command(robustness_cmd, "robustness")
-
-
-_register()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the CLI, turning every user error into one line on stderr."""
-    try:
-        cli.main(args=argv, prog_name="hamlab", standalone_mode=False)
-    except click.exceptions.Exit as exc:
-        return int(exc.exit_code)
-    except click.exceptions.Abort:
-        click.echo("hamlab: aborted", err=True)
-        return 130
-    except click.ClickException as exc:
-        click.echo(f"hamlab: error: {exc.format_message()}", err=True)
-        return exc.exit_code
-    except HamlabError as exc:
-        click.echo(f"hamlab: error: {exc}", err=True)
-        return 1
-    except BrokenPipeError:  # pragma: no cover - e.g. piping into `head`
-        return 0
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
