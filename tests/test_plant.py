@@ -9,7 +9,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from hamlab.params import RigParams
-from hamlab.plant import ThesisPlant, thesis
+from hamlab.plant import ThesisPlant
+from hamlab.plant import thesis_dynamics as thesis
 
 
 def test_dynamics_is_equation_3_12(rig: RigParams) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +14,7 @@ from hamlab import DataError, load_preset
 from hamlab.control import PID, Backstepping, OpenLoop
 from hamlab.params import RigParams
 from hamlab.plant import ThesisPlant
-from hamlab.sim import CsvReference, Sine, Step, simulate, simulate_batch, thesis_variants
-from hamlab.sim.reference_loop import simulate_python
+from hamlab.sim import CsvReference, LimitWarning, Sine, Step, simulate, simulate_batch, thesis_variants
 from hamlab.sim.sensor import Sensor
 
 SINE = Sine(0.2, math.radians(20.0))
@@ -31,10 +31,13 @@ def test_compiled_loop_equals_the_python_loop(which: str) -> None:
     ctrl = {
         "backstepping": lambda: Backstepping.from_params(rig),
         "pid": lambda: PID.from_params(rig),
-        "open-loop": lambda: OpenLoop(lambda t: -150.0 - 60.0 * np.sin(2 * t), 0.001),
+        "open-loop": lambda: OpenLoop(
+            (np.arange(0, 2.0, 0.01), -150.0 - 60.0 * np.sin(2 * np.arange(0, 2.0, 0.01))), 0.001
+        ),
     }[which]
-    fast = simulate(plant, ctrl(), SINE, duration_s=2.0, seed=7, transient_s=0.0)
-    slow = simulate_python(plant, ctrl(), SINE, duration_s=2.0, seed=7, transient_s=0.0)
+    fast = simulate(plant, ctrl(), SINE, duration_s=2.0, seed=7, transient_s=0.0, loop="compiled")
+    slow = simulate(plant, ctrl(), SINE, duration_s=2.0, seed=7, transient_s=0.0, loop="python")
+    assert (fast.info["loop"], slow.info["loop"]) == ("compiled", "python")
     for name, a in fast.signals().items():
         np.testing.assert_allclose(a, slow.signals()[name], rtol=1e-9, atol=1e-9, err_msg=name)
 
@@ -42,13 +45,14 @@ def test_compiled_loop_equals_the_python_loop(which: str) -> None:
 def test_compiled_loop_agrees_with_solve_ivp_between_samples(rig: RigParams) -> None:
     plant = ThesisPlant(rig)
     fast = simulate(plant, Backstepping.from_params(rig), SINE, duration_s=1.0, transient_s=0.0)
-    ref = simulate_python(
+    ref = simulate(
         plant,
         Backstepping.from_params(rig),
         SINE,
         duration_s=1.0,
         transient_s=0.0,
         integrator="solve_ivp",
+        loop="python",
     )
     assert np.max(np.abs(fast.theta_rad - ref.theta_rad)) < 1e-9
 
@@ -58,8 +62,14 @@ def test_sample_period_coarser_than_the_plant_step_uses_substeps(rig: RigParams)
     plant = ThesisPlant(r)
     fast = simulate(plant, PID.from_params(r), SINE, duration_s=2.0, transient_s=0.0)
     assert fast.info["plant_step_s"] == pytest.approx(0.001)
-    slow = simulate_python(
-        plant, PID.from_params(r), SINE, duration_s=2.0, transient_s=0.0, integrator="solve_ivp"
+    slow = simulate(
+        plant,
+        PID.from_params(r),
+        SINE,
+        duration_s=2.0,
+        transient_s=0.0,
+        integrator="solve_ivp",
+        loop="python",
     )
     assert np.max(np.abs(fast.theta_rad - slow.theta_rad)) < 1e-8
     # u is held over each 10 ms sample
@@ -92,21 +102,27 @@ def test_batch_matches_single_runs(rig: RigParams) -> None:
     assert len(batch) == 6
     for b in range(6):
         ml = rig.joint.load_mass_kg * scales["load_mass_scale"][b]
-        k = rig.muscle.stiffness_inflation
-        s = [scales[f"k{i}_scale"][b] for i in range(3)]
+        sk, sc = scales["stiffness_scale"][b], scales["damping_scale"][b]
+        m = rig.muscle
         var = load_preset(
             "thesis",
             joint={"load_mass_kg": ml},
             muscle={
-                name: {
-                    "a0_n_per_m": k.a0_n_per_m * s[0],
-                    "a1_n_per_m2": k.a1_n_per_m2 * s[1],
-                    "a2_n_per_m3": k.a2_n_per_m3 * s[2],
-                }
-                for name in ("stiffness_inflation", "stiffness_deflation")
+                **{
+                    name: {f: v * sk for f, v in getattr(m, name).model_dump().items()}
+                    for name in ("stiffness_inflation", "stiffness_deflation")
+                },
+                **{
+                    name: {f: v * sc for f, v in getattr(m, name).model_dump().items()}
+                    for name in ("damping_inflation", "damping_deflation")
+                },
             },
         )
-        single = simulate(ThesisPlant(var), Backstepping.from_params(rig), SINE, duration_s=10.0)
+        with warnings.catch_warnings():  # a heavy variant may trip the angle interlock
+            warnings.simplefilter("ignore", LimitWarning)
+            single = simulate(ThesisPlant(var), Backstepping.from_params(rig), SINE, duration_s=10.0)
+        assert batch.tripped is not None
+        assert bool(batch.tripped[b]) == (single.trip is not None)
         assert batch.max_error_deg[b] == pytest.approx(single.metrics.max_error_deg, rel=1e-9)
         assert batch.rms_error_deg[b] == pytest.approx(single.metrics.rms_error_deg, rel=1e-9)
     assert set(batch.to_pandas().columns) >= {"load_mass_scale", "max_error_deg"}

@@ -17,7 +17,6 @@ from hamlab.muscle import Braid
 from hamlab.params import RigParams
 from hamlab.plant import TwinPlant
 from hamlab.sim import Sine, Step, simulate
-from hamlab.sim.reference_loop import simulate_python
 from hamlab.sim.simulator import LimitWarning
 
 SINE = Sine(0.1, math.radians(20.0))
@@ -164,8 +163,9 @@ def test_worm_gear_holds_the_load_with_no_power(twin: TwinPlant) -> None:
 
 
 def test_limits_trip_cleanly_and_appear_in_the_result(twin: TwinPlant) -> None:
+    """The monitors, with the interlocks off: what the unprotected rig would go through."""
     with pytest.warns(LimitWarning) as caught:
-        res = _open_loop(12.0, 3.0, twin)
+        res = _open_loop(12.0, 3.0, twin, interlocks=False)
     messages = " | ".join(str(w.message) for w in caught)
     assert "end of its stroke" in messages and "above the 2 MPa rating" in messages
     lim = res.limits
@@ -175,7 +175,7 @@ def test_limits_trip_cleanly_and_appear_in_the_result(twin: TwinPlant) -> None:
     assert np.all(np.isfinite(res.theta_rad))
     # The duty cycle: 150 s of continuous motion overruns the 120 s thermal budget.
     with pytest.warns(LimitWarning) as caught:
-        long = _open_loop(lambda t: 2.0 * np.sign(np.sin(2 * np.pi * 0.2 * t)), 150.0, twin)
+        long = _open_loop(lambda t: 2.0 * np.sign(np.sin(2 * np.pi * 0.2 * t)), 150.0, twin, interlocks=False)
     assert any("duty cycle exceeded" in str(w.message) for w in caught)
     assert long.limits["duty_budget_min_s"] < 0
 
@@ -197,18 +197,20 @@ def test_backstepping_and_pid_track_the_thesis_sine_pid_worse(rig: RigParams, tw
 @pytest.mark.parametrize("name", ["backstepping", "pid"])
 def test_compiled_twin_loop_equals_the_python_loop(rig: RigParams, twin: TwinPlant, name: str) -> None:
     sine = Sine(0.2, math.radians(15.0))
-    fast = simulate(twin, make_controller(name, rig, "twin"), sine, duration_s=1.5, transient_s=0.0)
-    slow = simulate_python(twin, make_controller(name, rig, "twin"), sine, duration_s=1.5, transient_s=0.0)
+    kw = {"duration_s": 1.5, "transient_s": 0.0}
+    fast = simulate(twin, make_controller(name, rig, "twin"), sine, loop="compiled", **kw)  # type: ignore[arg-type]
+    slow = simulate(twin, make_controller(name, rig, "twin"), sine, loop="python", **kw)  # type: ignore[arg-type]
     for key in ("theta_rad", "input_command", "input_applied"):
         np.testing.assert_allclose(getattr(fast, key), getattr(slow, key), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(fast.extra["biceps_pressure_pa"], slow.extra["biceps_pressure_pa"], rtol=1e-9)
-    ivp = simulate_python(
+    ivp = simulate(
         twin,
         make_controller(name, rig, "twin"),
         sine,
         duration_s=1.5,
         transient_s=0.0,
         integrator="solve_ivp",
+        loop="python",
     )
     assert np.max(np.abs(fast.theta_rad - ivp.theta_rad)) < 1e-8
 

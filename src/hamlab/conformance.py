@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from hamlab.control.base import Controller, Measurement, ReferenceSample
+from hamlab.control.base import Controller
+from hamlab.control.signals import Measurement, ReferenceSample
 from hamlab.errors import ConfigError
 from hamlab.sim.references import Sine
 from hamlab.sim.simulator import LimitWarning, simulate
@@ -51,12 +52,16 @@ def check_plant(plant: Any) -> None:
 
 
 def check_controller(controller: Controller, plant: Any) -> None:
-    """Sample period, finiteness, reset, and that its compiled and Python paths agree."""
-    from hamlab.sim.reference_loop import simulate_python
+    """Sample period, finiteness, reset, the pair's units, and that the compiled fast path
+    (where the pair has one) and the plain loop agree: commands, trajectories, monitors,
+    trips and the controller's final state."""
+    from hamlab.loop.runner import check_pair
+    from hamlab.sim import fastpath
 
     name = type(controller).__name__
     if not (isinstance(controller.sample_period_s, float) and controller.sample_period_s > 0):
         _fail(name, f"sample_period_s = {controller.sample_period_s!r} must be a float > 0")
+    check_pair(controller, plant.input_unit, plant.measured, plant.kind)
     x0 = plant.initial_state(0.0)
     meas = Measurement(float(x0[0]), 0.0, float(x0[2]) if x0.size > 2 else math.nan)
     outs = []
@@ -72,10 +77,23 @@ def check_controller(controller: Controller, plant: Any) -> None:
         _fail(name, "reset() must restore the initial state (two runs after reset differ)")
     if not all(math.isfinite(v) for v in outs[0]):
         _fail(name, "step() returned a non-finite output")
+    if fastpath.lookup(controller, plant.kind) is None:
+        return
     sine = Sine(0.2, math.radians(10.0))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LimitWarning)
-        fast = simulate(plant, controller, sine, duration_s=0.5, transient_s=0.0)
-        slow = simulate_python(plant, controller, sine, duration_s=0.5, transient_s=0.0)
-    if not np.allclose(fast.input_command, slow.input_command, rtol=1e-9, atol=1e-9):
-        _fail(name, "its compiled kernel and its step() disagree")
+        fast = simulate(plant, controller, sine, duration_s=0.5, transient_s=0.0, loop="compiled")
+        state_fast = controller.state_vector
+        slow = simulate(plant, controller, sine, duration_s=0.5, transient_s=0.0, loop="python")
+        state_slow = controller.state_vector
+    for what, a, b in (
+        ("commands", fast.input_command, slow.input_command),
+        ("angles", fast.theta_rad, slow.theta_rad),
+        ("final controller state", state_fast, state_slow),
+    ):
+        if not np.allclose(a, b, rtol=1e-9, atol=1e-9, equal_nan=True):
+            _fail(name, f"the compiled loop and the plain loop disagree on the {what}")
+    if (fast.trip is None) != (slow.trip is None) or (
+        fast.trip is not None and slow.trip is not None and fast.trip.code != slow.trip.code
+    ):
+        _fail(name, "the compiled loop and the plain loop disagree on the trip")

@@ -287,7 +287,7 @@ def twin_info(preset: str, as_json: bool) -> None:
     """What the twin can reach: joint-angle range, U range, pre-charge, line stiffness."""
     from hamlab.params import load_preset
     from hamlab.plant import TwinPlant
-    from hamlab.plant.twin import line_summary
+    from hamlab.plant.twin_plant import line_summary
 
     rig = load_preset(preset)
     tp = TwinPlant(rig)

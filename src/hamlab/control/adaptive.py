@@ -17,7 +17,7 @@ to zero (Barbalat): the steady error a load error leaves under the thesis law (M
 §5) is removed. With k1 = 1, k2 = N − 1 and γ = 0 the law is exactly the thesis's (4.20)
 (the tests check it); γ = 0 alone gives the non-adaptive generalisation. ϑ̂ is kept in
 [−bound, bound] by projection, which preserves V̇ ≤ 0 while the true ϑ lies within it.
-The adaptation is integrated once per sample (forward Euler, the controller's period).
+The adaptation is integrated once per sample (forward Euler over the actual interval).
 """
 
 from __future__ import annotations
@@ -25,22 +25,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydantic import Field
 
 from hamlab._jit import jit
-from hamlab.control.base import (
-    KIND_ADAPTIVE,
-    Controller,
-    FloatArray,
-    KernelSpec,
-    Measurement,
-    ReferenceSample,
-)
-from hamlab.errors import ConfigError
+from hamlab.control._settings import build
+from hamlab.control.base import Controller, ControllerSettings, FloatArray
+from hamlab.control.signals import M_OMEGA, M_THETA, R_ACCEL, R_ANGLE, R_RATE
 from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
-from hamlab.plant import thesis
+from hamlab.plant import thesis_dynamics as thesis
 
 A_K1, A_K2, A_GAMMA, A_BOUND = range(4)
+A_MODEL = 4  # the packed thesis model follows the four gains
 A_THETA = 0
 
 
@@ -85,10 +81,33 @@ def adaptive_step(
     return u
 
 
+@jit
+def adaptive_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
+    """The adaptive law in the loop's uniform signature: ``p`` = (k1, k2, γ, bound, model)."""
+    return adaptive_step(
+        p, s, m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p[A_MODEL:], dt
+    )
+
+
+class AdaptiveSettings(ControllerSettings):
+    """Gains on the angle and rate errors (1/s), adaptation gain γ, the estimate's bound."""
+
+    k1_per_s: float = Field(gt=0.0)
+    k2_per_s: float = Field(gt=0.0)
+    adaptation_gain: float = Field(ge=0.0)
+    load_torque_bound_n_m: float = Field(gt=0.0)
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+
 class AdaptiveBackstepping(Controller):
     """Generalised backstepping with an adaptive load-torque estimate (see module doc)."""
 
     name = "adaptive"
+    output_unit = "N"
+    requires = ("theta_rad", "omega_rad_per_s")
+    diagnostic_names = ("load_torque_estimate_n_m",)
+    diagnostic_index = (A_THETA,)
+    law_function = adaptive_core
 
     def __init__(
         self,
@@ -99,22 +118,28 @@ class AdaptiveBackstepping(Controller):
         sample_period_s: float,
         model: RigParams | None = None,
     ) -> None:
-        super().__init__(sample_period_s)
-        for name, v, ok in (
-            ("k1_per_s", k1_per_s, k1_per_s > 0),
-            ("k2_per_s", k2_per_s, k2_per_s > 0),
-            ("adaptation_gain", adaptation_gain, adaptation_gain >= 0),
-            ("load_torque_bound_n_m", load_torque_bound_n_m, load_torque_bound_n_m > 0),
-        ):
-            if not (math.isfinite(v) and ok):
-                raise ConfigError(
-                    f"adaptive backstepping {name} = {v!r} is invalid (gains > 0, adaptation >= 0)"
-                )
-        self.model = model if model is not None else load_preset("thesis")
-        self._model = thesis.pack(self.model)
-        self._cp = np.array([k1_per_s, k2_per_s, adaptation_gain, load_torque_bound_n_m], dtype=float)
-        self._state = np.zeros(1)
-        self._t_prev: float | None = None
+        object.__setattr__(self, "model", model if model is not None else load_preset("thesis"))
+        object.__setattr__(self, "_model", thesis.pack(self.model))
+        super().__init__(
+            build(
+                AdaptiveSettings,
+                "adaptive backstepping",
+                k1_per_s=k1_per_s,
+                k2_per_s=k2_per_s,
+                adaptation_gain=adaptation_gain,
+                load_torque_bound_n_m=load_torque_bound_n_m,
+                sample_period_s=sample_period_s,
+            )
+        )
+
+    def pack(self, settings: AdaptiveSettings) -> FloatArray:
+        gains = [
+            settings.k1_per_s,
+            settings.k2_per_s,
+            settings.adaptation_gain,
+            settings.load_torque_bound_n_m,
+        ]
+        return np.concatenate([gains, self._model])
 
     @classmethod
     def from_params(cls, params: RigParams, model: RigParams | None = None) -> AdaptiveBackstepping:
@@ -139,33 +164,3 @@ class AdaptiveBackstepping(Controller):
     def load_torque_estimate_n_m(self) -> float:
         """ϑ̂: the gravity torque amplitude the model was missing, as estimated so far."""
         return float(self._state[A_THETA])
-
-    @property
-    def params_vector(self) -> FloatArray:
-        return self._cp.copy()
-
-    def reset(self, *, seed: int | None = None) -> None:
-        self._state[:] = 0.0
-        self._t_prev = None
-
-    def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
-        dt = self.sample_period_s if self._t_prev is None else t_s - self._t_prev
-        if not dt > 0:
-            raise ConfigError(f"adaptive step at t_s = {t_s!r}: time must increase")
-        self._t_prev = t_s
-        return float(
-            adaptive_step(
-                self._cp,
-                self._state,
-                measurement.theta_rad,
-                measurement.omega_rad_per_s,
-                reference.angle_rad,
-                reference.rate_rad_per_s,
-                reference.accel_rad_per_s2,
-                self._model,
-                dt,
-            )
-        )
-
-    def kernel_spec(self) -> KernelSpec:
-        return KernelSpec(KIND_ADAPTIVE, self._cp.copy(), self._state.copy(), self._model.copy())

@@ -15,20 +15,15 @@ preset; give it a different preset to study model error.
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field, field_validator
 
 from hamlab._jit import jit
-from hamlab.control.base import (
-    KIND_BACKSTEPPING,
-    Controller,
-    FloatArray,
-    KernelSpec,
-    Measurement,
-    ReferenceSample,
-)
-from hamlab.errors import ConfigError
+from hamlab.control._settings import build
+from hamlab.control.base import Controller, ControllerSettings, FloatArray
+from hamlab.control.signals import M_OMEGA, M_THETA, R_ACCEL, R_ANGLE, R_RATE
 from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
-from hamlab.plant import thesis
+from hamlab.plant import thesis_dynamics as thesis
 
 
 @jit
@@ -46,11 +41,33 @@ def backstepping_law(
     return (u_prime - thesis.f2(x1, x2, model)) / thesis.g2(x1, model)
 
 
+@jit
+def backstepping_core(
+    p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float
+) -> float:
+    """(4.21) in the loop's uniform signature: ``p`` = (N, the packed thesis model)."""
+    return backstepping_law(m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p[0], p[1:])
+
+
 def lyapunov_v2(x1: FloatArray, x2: FloatArray, x1d: FloatArray, x1d_dot: FloatArray) -> FloatArray:
     """V2 = e²/2 + z²/2 of eq. (4.16), with e = x1 − x1d and z = x2 + e − ẋ1d."""
     e = np.asarray(x1) - np.asarray(x1d)
     z = np.asarray(x2) + e - np.asarray(x1d_dot)
     return np.asarray(0.5 * e**2 + 0.5 * z**2)
+
+
+class BacksteppingSettings(ControllerSettings):
+    """The thesis law's gain N (> 1, eq. 4.18) and its sample period."""
+
+    gain: float
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+    @field_validator("gain")
+    @classmethod
+    def _gain(cls, v: float) -> float:
+        if not v > 1.0:
+            raise ValueError("the backstepping gain N must exceed 1: eq. (4.18) needs N > 1")
+        return v
 
 
 class Backstepping(Controller):
@@ -66,35 +83,22 @@ class Backstepping(Controller):
     """
 
     name = "backstepping"
+    output_unit = "N"
+    requires = ("theta_rad", "omega_rad_per_s")
+    law_function = backstepping_core
+    uses_interval = False
 
     def __init__(self, gain: float, sample_period_s: float, model: RigParams | None = None) -> None:
-        super().__init__(sample_period_s)
-        if not (isinstance(gain, float | int) and gain > 1.0):
-            raise ConfigError(f"backstepping gain N = {gain!r} is invalid: eq. (4.18) needs N > 1")
-        self.gain = float(gain)
-        self.model = model if model is not None else load_preset("thesis")
-        self._packed_model = thesis.pack(self.model)
+        object.__setattr__(self, "model", model if model is not None else load_preset("thesis"))
+        object.__setattr__(self, "_packed_model", thesis.pack(self.model))
+        super().__init__(
+            build(BacksteppingSettings, "backstepping", gain=gain, sample_period_s=sample_period_s)
+        )
+
+    def pack(self, settings: BacksteppingSettings) -> FloatArray:
+        return np.concatenate([[settings.gain], self._packed_model])
 
     @classmethod
     def from_params(cls, params: RigParams, model: RigParams | None = None) -> Backstepping:
         b = params.controller.backstepping
         return cls(b.gain, b.sample_period_s, model if model is not None else params)
-
-    def reset(self, *, seed: int | None = None) -> None:
-        """Stateless: nothing to restore."""
-
-    def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
-        return float(
-            backstepping_law(
-                measurement.theta_rad,
-                measurement.omega_rad_per_s,
-                reference.angle_rad,
-                reference.rate_rad_per_s,
-                reference.accel_rad_per_s2,
-                self.gain,
-                self._packed_model,
-            )
-        )
-
-    def kernel_spec(self) -> KernelSpec:
-        return KernelSpec(KIND_BACKSTEPPING, np.array([self.gain]), np.zeros(1), self._packed_model.copy())

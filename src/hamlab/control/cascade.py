@@ -6,7 +6,7 @@ driven by actuator displacement. The cascade, per sample:
 1. U_d from :func:`~hamlab.control.backstepping.backstepping_law` on the thesis model,
    limited to the model's input range;
 2. the rod position x_d that delivers U_d at the measured angle, from the chain's static
-   inverse (:func:`~hamlab.plant.twin_model.allocate_rod_position_m`: the lines' oil
+   inverse (:func:`~hamlab.plant.twin_dynamics.allocate_rod_position_m`: the lines' oil
    masses, the braid volumes and the static law; warm-started at the last x_d);
 3. the actuator command: in voltage mode a proportional rod loop with the target's rate
    fed forward, V = k (x_d − x_a) + (V_s / v0) ẋ_d, plus the voltage the modelled load
@@ -22,29 +22,26 @@ motion, which the outer law's feedback absorbs.
 
 from __future__ import annotations
 
-import math
+from typing import Literal
 
 import numpy as np
+from pydantic import Field, field_validator
 
 from hamlab._jit import jit
+from hamlab.control._settings import build
 from hamlab.control.adaptive import adaptive_step
 from hamlab.control.backstepping import backstepping_law
-from hamlab.control.base import (
-    KIND_CASCADE,
-    Controller,
-    FloatArray,
-    KernelSpec,
-    Measurement,
-    ReferenceSample,
-)
-from hamlab.errors import ConfigError
+from hamlab.control.base import Controller, ControllerSettings, FloatArray
+from hamlab.control.signals import M_OMEGA, M_ROD, M_THETA, R_ACCEL, R_ANGLE, R_RATE
 from hamlab.params.models import RigParams
-from hamlab.plant import thesis
-from hamlab.plant import twin_model as tm
+from hamlab.plant import thesis_dynamics as thesis
+from hamlab.plant import twin_dynamics as tm
 
-# Packed controller parameters and state.
-K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_TS, K_LAW = range(9)
-K_ADAPTIVE = 9  # the adaptive law's 4 parameters start here
+# Packed controller parameters: the settings, then the thesis model, then the twin's.
+K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_LAW = range(8)
+K_ADAPTIVE = 8  # the adaptive law's 4 parameters start here
+K_MODEL = K_ADAPTIVE + 4
+K_TWIN = K_MODEL + thesis.N_PACKED
 S_XD, S_UD, S_INIT, S_PB, S_PT, S_SLOPE, S_THETA = range(7)
 
 
@@ -60,12 +57,13 @@ def cascade_step(
     r: float,
     rd: float,
     rdd: float,
+    dt: float,
 ) -> float:
     """One cascade sample; stores U_d and x_d in ``cst``; returns the actuator command."""
     if cp[K_LAW] == 0.0:
         u_d = backstepping_law(theta, omega, r, rd, rdd, cp[K_GAIN], model)
     else:
-        u_d = adaptive_step(cp[K_ADAPTIVE:], cst[S_THETA:], theta, omega, r, rd, rdd, model, cp[K_TS])
+        u_d = adaptive_step(cp[K_ADAPTIVE:], cst[S_THETA:], theta, omega, r, rd, rdd, model, dt)
     u_d = min(max(u_d, cp[K_UMIN]), cp[K_UMAX])
     x_d, pb, pt, slope = tm.allocate_rod_position_m(
         theta, u_d, cst[S_XD], cst[S_PB], cst[S_PT], twin, cst[S_SLOPE]
@@ -73,7 +71,7 @@ def cascade_step(
     cst[S_SLOPE] = slope
     cst[S_PB] = pb
     cst[S_PT] = pt
-    rate = (x_d - cst[S_XD]) / cp[K_TS] if cst[S_INIT] == 1.0 else 0.0
+    rate = (x_d - cst[S_XD]) / dt if cst[S_INIT] == 1.0 else 0.0
     cst[S_XD] = x_d
     cst[S_UD] = u_d
     cst[S_INIT] = 1.0
@@ -90,6 +88,46 @@ def cascade_step(
     return float(x_d)
 
 
+@jit
+def cascade_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
+    """The cascade in the loop's uniform signature (needs the measured rod position in
+    voltage mode: a NaN there gives a NaN command, which the interlocks trip on)."""
+    return cascade_step(
+        p,
+        s,
+        p[K_MODEL:K_TWIN],
+        p[K_TWIN:],
+        m[M_THETA],
+        m[M_OMEGA],
+        m[M_ROD],
+        ref[R_ANGLE],
+        ref[R_RATE],
+        ref[R_ACCEL],
+        dt,
+    )
+
+
+class CascadeSettings(ControllerSettings):
+    """Backstepping on the twin: the outer law and the rod loop's gain."""
+
+    gain: float
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+
+    @field_validator("gain")
+    @classmethod
+    def _gain(cls, v: float) -> float:
+        if not v > 1.0:
+            raise ValueError("the backstepping gain N must exceed 1: eq. (4.18) needs N > 1")
+        return v
+
+    position_gain_v_per_m: float = Field(gt=0.0)
+    law: Literal["thesis", "adaptive"] = "thesis"
+    k1_per_s: float = Field(gt=0.0)
+    k2_per_s: float = Field(gt=0.0)
+    adaptation_gain: float = Field(ge=0.0)
+    load_torque_bound_n_m: float = Field(gt=0.0)
+
+
 class TwinBackstepping(Controller):
     """A backstepping law driving the twin through the chain's inverse.
 
@@ -99,43 +137,59 @@ class TwinBackstepping(Controller):
     """
 
     name = "backstepping"
+    requires = ("theta_rad", "omega_rad_per_s", "rod_position_m")
+    diagnostic_names = ("u_desired_n", "rod_target_m")
+    diagnostic_index = (S_UD, S_XD)
+    law_function = cascade_core
 
     def __init__(self, params: RigParams, model: RigParams | None = None, *, law: str = "thesis") -> None:
-        if law not in ("thesis", "adaptive"):
-            raise ConfigError(f"cascade law {law!r}: expected 'thesis' or 'adaptive'")
-        self.name = "backstepping" if law == "thesis" else "adaptive"
-        b = params.controller.backstepping
-        super().__init__(b.sample_period_s)
-        if not b.gain > 1.0:
-            raise ConfigError(f"backstepping gain N = {b.gain!r} is invalid: eq. (4.18) needs N > 1")
-        self.params = params
-        self.model = model if model is not None else params
+        object.__setattr__(self, "params", params)
+        object.__setattr__(self, "model", model if model is not None else params)
+        object.__setattr__(self, "_model", thesis.pack(self.model))
+        object.__setattr__(self, "_twin", tm.pack_twin(self.model))
         act = params.twin.actuator
-        self._cp = np.array(
-            [
-                b.gain,
-                self.model.input.input_min_n,
-                self.model.input.input_max_n,
-                params.twin.cascade.position_gain_v_per_m,
-                0.0 if act.input_mode == "voltage" else 1.0,
-                act.supply_voltage_v,
-                act.no_load_speed_m_per_s,
-                b.sample_period_s,
-                0.0 if law == "thesis" else 1.0,
-                params.controller.adaptive.k1_per_s,
-                params.controller.adaptive.k2_per_s,
-                params.controller.adaptive.adaptation_gain,
-                params.controller.adaptive.load_torque_bound_n_m,
-            ],
+        object.__setattr__(self, "output_unit", "V" if act.input_mode == "voltage" else "m")
+        if act.input_mode == "position":
+            object.__setattr__(self, "requires", ("theta_rad", "omega_rad_per_s"))
+        b, a = params.controller.backstepping, params.controller.adaptive
+        settings = build(
+            CascadeSettings,
+            "twin backstepping",
+            gain=b.gain,
+            sample_period_s=b.sample_period_s,
+            position_gain_v_per_m=params.twin.cascade.position_gain_v_per_m,
+            law=law,
+            k1_per_s=a.k1_per_s,
+            k2_per_s=a.k2_per_s,
+            adaptation_gain=a.adaptation_gain,
+            load_torque_bound_n_m=a.load_torque_bound_n_m,
         )
-        self._model = thesis.pack(self.model)
-        self._twin = tm.pack_twin(self.model)
-        self._state = np.zeros(7)
-        self.reset()
+        object.__setattr__(self, "name", "backstepping" if settings.law == "thesis" else "adaptive")
+        super().__init__(settings)
 
-    @property
-    def gain(self) -> float:
-        return float(self._cp[K_GAIN])
+    def pack(self, settings: CascadeSettings) -> FloatArray:
+        act = self.params.twin.actuator
+        head = [
+            settings.gain,
+            self.model.input.input_min_n,
+            self.model.input.input_max_n,
+            settings.position_gain_v_per_m,
+            0.0 if act.input_mode == "voltage" else 1.0,
+            act.supply_voltage_v,
+            act.no_load_speed_m_per_s,
+            0.0 if settings.law == "thesis" else 1.0,
+            settings.k1_per_s,
+            settings.k2_per_s,
+            settings.adaptation_gain,
+            settings.load_torque_bound_n_m,
+        ]
+        return np.concatenate([head, self._model, self._twin])
+
+    def initial_state(self) -> FloatArray:
+        st = np.zeros(7)
+        st[S_XD] = self.params.twin.actuator.stroke_m / 2
+        st[S_PB], st[S_PT] = tm.precharge_pa(self.model)
+        return st
 
     @property
     def last_force_n(self) -> float:
@@ -145,38 +199,3 @@ class TwinBackstepping(Controller):
     @property
     def last_rod_target_m(self) -> float:
         return float(self._state[S_XD])
-
-    def reset(self, *, seed: int | None = None) -> None:
-        self._state[S_XD] = self.params.twin.actuator.stroke_m / 2
-        self._state[S_UD] = 0.0
-        self._state[S_INIT] = 0.0
-        self._state[S_THETA] = 0.0
-        self._state[S_SLOPE] = 0.0
-        self._state[S_PB], self._state[S_PT] = tm.precharge_pa(self.model)
-
-    def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
-        if math.isnan(measurement.rod_position_m) and self._cp[K_MODE] == 0.0:
-            raise ConfigError("the twin cascade needs the rod position (Measurement.rod_position_m)")
-        return float(
-            cascade_step(
-                self._cp,
-                self._state,
-                self._model,
-                self._twin,
-                measurement.theta_rad,
-                measurement.omega_rad_per_s,
-                measurement.rod_position_m,
-                reference.angle_rad,
-                reference.rate_rad_per_s,
-                reference.accel_rad_per_s2,
-            )
-        )
-
-    def kernel_spec(self) -> KernelSpec:
-        # The compiled loop gets the thesis model and the twin model stacked in ``model``.
-        return KernelSpec(
-            KIND_CASCADE,
-            self._cp.copy(),
-            self._state.copy(),
-            np.concatenate([self._model, self._twin]),
-        )

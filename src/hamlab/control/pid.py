@@ -17,18 +17,15 @@ The derivative acts on the measurement, so a reference step gives no kick.
 
 from __future__ import annotations
 
+import math
+from typing import Literal, Self
+
 import numpy as np
+from pydantic import ConfigDict, Field, model_validator
 
 from hamlab._jit import jit
-from hamlab.control.base import (
-    KIND_PID,
-    Controller,
-    FloatArray,
-    KernelSpec,
-    Measurement,
-    ReferenceSample,
-)
-from hamlab.errors import ConfigError
+from hamlab.control.base import Controller, ControllerSettings, FloatArray, Measurement, ReferenceSample
+from hamlab.control.signals import M_THETA, R_ANGLE
 from hamlab.params.models import PidParams, RigParams
 
 # Layout of the packed parameters and state.
@@ -61,6 +58,41 @@ def pid_step(p: FloatArray, s: FloatArray, r: float, y: float, dt: float) -> flo
     return u
 
 
+@jit
+def pid_law(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
+    """The PID in the loop's uniform signature (angle reference, measured angle)."""
+    return pid_step(p, s, ref[R_ANGLE], m[M_THETA], dt)
+
+
+class PIDSettings(ControllerSettings):
+    """A digital PID's settings; the output's unit is the plant's input."""
+
+    kp: float = Field(ge=0.0)
+    ki: float = Field(ge=0.0)
+    kd: float = Field(ge=0.0)
+    sample_period_s: float = Field(gt=0.0, le=1.0)
+    derivative_filter_s: float = Field(default=0.01, gt=0.0)
+    output_min: float = -math.inf
+    output_max: float = math.inf
+    anti_windup: Literal["none", "clamp", "back-calculation"] = "clamp"
+    tracking_time_s: float = Field(default=0.1, gt=0.0)
+    action: Literal["direct", "reverse"] = "direct"
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=True)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        for name in ("kp", "ki", "kd"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        if (
+            math.isnan(self.output_min)
+            or math.isnan(self.output_max)
+            or not self.output_min < self.output_max
+        ):
+            raise ValueError(f"output_min ({self.output_min}) must be < output_max ({self.output_max})")
+        return self
+
+
 class PID(Controller):
     """Digital PID with output limits, anti-windup, filtered derivative, bumpless start.
 
@@ -71,9 +103,13 @@ class PID(Controller):
     ...           sample_period_s=0.01)
     >>> pid.step(0.0, Measurement(0.0, 0.0), ReferenceSample(0.1))
     10.0
+    >>> pid.kp = 50.0  # validated, and used from the next sample on
+    >>> pid.step(0.01, Measurement(0.0, 0.0), ReferenceSample(0.1))
+    5.0
     """
 
     name = "pid"
+    law_function = pid_law
 
     def __init__(
         self,
@@ -88,48 +124,44 @@ class PID(Controller):
         anti_windup: str = "clamp",
         tracking_time_s: float = 0.1,
         action: str = "direct",
+        output_unit: str | None = None,
     ) -> None:
-        super().__init__(sample_period_s)
-        for field, value in (("kp", kp), ("ki", ki), ("kd", kd)):
-            if not (np.isfinite(value) and value >= 0):
-                raise ConfigError(f"PID {field} = {value!r} is invalid: expected a finite number >= 0")
-        if not derivative_filter_s > 0:
-            raise ConfigError(f"PID derivative_filter_s = {derivative_filter_s!r} must be > 0")
-        if not tracking_time_s > 0:
-            raise ConfigError(f"PID tracking_time_s = {tracking_time_s!r} must be > 0")
-        if not output_min < output_max:
-            raise ConfigError(f"PID output_min ({output_min}) must be < output_max ({output_max})")
-        if anti_windup not in _AW_CODES:
-            raise ConfigError(f"PID anti_windup = {anti_windup!r}: expected one of {', '.join(_AW_CODES)}")
-        if action not in ("direct", "reverse"):
-            raise ConfigError(f"PID action = {action!r}: expected 'direct' or 'reverse'")
-        self.kp, self.ki, self.kd = (
-            float(kp),
-            float(ki),
-            float(kd),
+        from hamlab.control._settings import build
+
+        settings = build(
+            PIDSettings,
+            "PID",
+            kp=kp,
+            ki=ki,
+            kd=kd,
+            sample_period_s=sample_period_s,
+            derivative_filter_s=derivative_filter_s,
+            output_min=output_min,
+            output_max=output_max,
+            anti_windup=anti_windup,
+            tracking_time_s=tracking_time_s,
+            action=action,
         )
-        self.derivative_filter_s = float(derivative_filter_s)
-        self.output_min, self.output_max = float(output_min), float(output_max)
-        self.anti_windup, self.tracking_time_s, self.action = (
-            anti_windup,
-            float(tracking_time_s),
-            action,
-        )
-        self._params = np.array(
+        super().__init__(settings)
+        object.__setattr__(self, "output_unit", output_unit)
+
+    def pack(self, settings: PIDSettings) -> FloatArray:
+        return np.array(
             [
-                self.kp,
-                self.ki,
-                self.kd,
-                self.derivative_filter_s,
-                self.output_min,
-                self.output_max,
-                _AW_CODES[anti_windup],
-                self.tracking_time_s,
-                1.0 if action == "direct" else -1.0,
+                settings.kp,
+                settings.ki,
+                settings.kd,
+                settings.derivative_filter_s,
+                settings.output_min,
+                settings.output_max,
+                _AW_CODES[settings.anti_windup],
+                settings.tracking_time_s,
+                1.0 if settings.action == "direct" else -1.0,
             ]
         )
-        self._state = np.zeros(4)
-        self._t_prev: float | None = None
+
+    def initial_state(self) -> FloatArray:
+        return np.zeros(4)
 
     @classmethod
     def from_params(cls, params: RigParams | PidParams) -> PID:
@@ -145,6 +177,7 @@ class PID(Controller):
             anti_windup=p.anti_windup,
             tracking_time_s=p.tracking_time_s,
             action=p.action,
+            output_unit="N",
         )
 
     @property
@@ -152,31 +185,12 @@ class PID(Controller):
         """The integrator's current contribution to the output."""
         return float(self._state[S_INT])
 
-    def reset(self, *, seed: int | None = None) -> None:
-        """Zero the integrator and the derivative filter; forget the last measurement."""
-        self._state[:] = 0.0
-        self._t_prev = None
-
     def bumpless_start(self, output: float, measurement: Measurement, reference: ReferenceSample) -> None:
         """Reset so that the next step, at this measurement and reference, outputs ``output``."""
         self.reset()
         sign = self._params[P_SIGN]
-        self._state[S_INT] = float(output) - self.kp * sign * (reference.angle_rad - measurement.theta_rad)
+        self._state[S_INT] = float(output) - self._params[P_KP] * sign * (
+            reference.angle_rad - measurement.theta_rad
+        )
         self._state[S_YPREV] = measurement.theta_rad
         self._state[S_INIT] = 1.0
-
-    def step(self, t_s: float, measurement: Measurement, reference: ReferenceSample) -> float:
-        """One sample at time ``t_s``; the integration step is the time since the last one."""
-        if self._t_prev is None:
-            dt = self.sample_period_s
-        else:
-            dt = t_s - self._t_prev
-            if not dt > 0:
-                raise ConfigError(
-                    f"PID step at t_s = {t_s!r}: time must increase (last step at {self._t_prev!r})"
-                )
-        self._t_prev = t_s
-        return float(pid_step(self._params, self._state, reference.angle_rad, measurement.theta_rad, dt))
-
-    def kernel_spec(self) -> KernelSpec:
-        return KernelSpec(KIND_PID, self._params.copy(), self._state.copy(), np.zeros(1))

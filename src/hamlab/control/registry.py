@@ -33,6 +33,7 @@ def twin_pid(params: RigParams) -> PID:
         anti_windup=p.anti_windup,
         tracking_time_s=p.tracking_time_s,
         action="direct",
+        output_unit="V" if act.input_mode == "voltage" else "m",
     )
 
 

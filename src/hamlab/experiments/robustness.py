@@ -2,8 +2,7 @@
 
 Each variant scales, by independent factors uniform in [1 − spread, 1 + spread] (seeded):
 the load mass, the muscles' stiffness K and damping C, and on the twin also the
-triceps pre-charge (the biceps pre-charge follows, to hold the load at mid as an
-operator would), the oil's bulk modulus and the entrained air. Sensor noise is drawn
+pre-charge, the oil's bulk modulus and the entrained air (:mod:`hamlab.plant.variants`). Sensor noise is drawn
 uniform in [0, noise_max]. The controller keeps its nominal model: this measures what
 the thesis could not, how the same controller does on a population of rigs.
 """
@@ -24,8 +23,7 @@ from hamlab.errors import ConfigError
 from hamlab.experiments.protocols import Protocol, load_protocol
 from hamlab.experiments.runs import make_plant
 from hamlab.params.models import RigParams
-from hamlab.plant import thesis
-from hamlab.plant import twin_model as tm
+from hamlab.plant.variants import thesis_variants, twin_variants
 from hamlab.sim.simulator import BatchResult, LimitWarning, simulate_batch
 
 if TYPE_CHECKING:
@@ -33,65 +31,6 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
-
-
-def _scales(n: int, names: tuple[str, ...], spread: float, rng: np.random.Generator) -> dict[str, FloatArray]:
-    return {name: rng.uniform(1 - spread, 1 + spread, n) for name in names}
-
-
-def thesis_plant_variants(
-    params: RigParams, n: int, spread: float, rng: np.random.Generator
-) -> tuple[FloatArray, dict[str, FloatArray]]:
-    s = _scales(n, ("load_mass_scale", "stiffness_scale", "damping_scale"), spread, rng)
-    j = params.joint
-    out = np.tile(thesis.pack(params), (n, 1))
-    out[:, thesis.I_INERTIA], out[:, thesis.I_W] = j.inertia_and_gravity_torque(
-        j.load_mass_kg * s["load_mass_scale"]
-    )
-    for i in (thesis.I_K0, thesis.I_K1, thesis.I_K2):
-        out[:, i] *= s["stiffness_scale"]
-    for i in (thesis.I_C0, thesis.I_C1, thesis.I_C2):
-        out[:, i] *= s["damping_scale"]
-    return np.ascontiguousarray(out), s
-
-
-def twin_variants(
-    params: RigParams, n: int, spread: float, rng: np.random.Generator
-) -> tuple[FloatArray, FloatArray, dict[str, FloatArray]]:
-    """(n, packed) twins, their (n, 6) rest states, and the scale factors by name."""
-    s = _scales(
-        n,
-        (
-            "load_mass_scale",
-            "stiffness_scale",
-            "damping_scale",
-            "precharge_scale",
-            "bulk_modulus_scale",
-            "air_scale",
-        ),
-        spread,
-        rng,
-    )
-    j = params.joint
-    base = tm.pack_twin(params)
-    out = np.tile(base, (n, 1))
-    out[:, tm.I_I], w = j.inertia_and_gravity_torque(j.load_mass_kg * s["load_mass_scale"])
-    out[:, tm.I_W] = w
-    for i in (tm.I_KI0, tm.I_KI1, tm.I_KI2, tm.I_KD0, tm.I_KD1, tm.I_KD2):
-        out[:, i] *= s["stiffness_scale"]
-    for i in (tm.I_CI0, tm.I_CI1, tm.I_CI2, tm.I_CD0, tm.I_CD1, tm.I_CD2):
-        out[:, i] *= s["damping_scale"]
-    out[:, tm.I_BETAO] *= s["bulk_modulus_scale"]
-    out[:, tm.I_VAIR0] *= s["air_scale"]
-    f_mid = tm.mid_force_per_pa_m2(params)
-    pt0 = params.twin.precharge.triceps_pa * s["precharge_scale"]
-    pb0 = pt0 + w * math.sqrt(0.5) / (j.muscle_moment_arm_m * f_mid)
-    y0s = np.zeros((n, tm.N_TWIN_STATES))
-    y0s[:, 2] = params.twin.actuator.stroke_m / 2
-    y0s[:, 4], y0s[:, 5] = pb0, pt0
-    for b in range(n):
-        out[b, tm.I_VOIL0B], out[b, tm.I_VOIL0T] = tm.oil_volumes_at_zero_gauge_m3(y0s[b], out[b])
-    return np.ascontiguousarray(out), y0s, s
 
 
 @dataclass
@@ -118,6 +57,7 @@ class RobustnessResult:
             "tolerance_deg": self.tolerance_deg,
             "fraction_within_tolerance": self.fraction_within,
             "diverged": int(np.sum(self.batch.diverged)),
+            "tripped": int(np.sum(self.batch.tripped)) if self.batch.tripped is not None else 0,
             "max_error_deg_quantiles": {
                 f"{q:g}": float(np.quantile(finite, q)) if finite.size else None for q in QUANTILES
             },
@@ -185,12 +125,12 @@ def robustness(
     if len(runs) != 1:
         raise ConfigError(f"robustness runs one reference; protocol {proto.name!r} is a sweep")
     _, reference = runs[0]
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed) % (1 << 128)))
     the_plant = make_plant(plant, params)
     if plant == "twin":
-        P, y0s, scales = twin_variants(params, n, spread, rng)
+        P, y0s, scales = twin_variants(params, n, spread=spread, seed=rng)
     else:
-        P, scales = thesis_plant_variants(params, n, spread, rng)
+        P, scales = thesis_variants(params, n, spread=spread, seed=rng)
         y0s = None
     noise = np.radians(rng.uniform(0.0, noise_max_deg, n))
     scales["noise_std_deg"] = np.degrees(noise)

@@ -17,12 +17,29 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from hamlab._jit import jit, python_version
 from hamlab.params.models import BraidGeometry
 
 FloatArray = npt.NDArray[np.float64]
 
 #: The neutral weave angle arccos(1/√3) ≈ 54.74°, at which a braid neither pulls nor pushes.
 NEUTRAL_BRAID_ANGLE_RAD = math.acos(1.0 / math.sqrt(3.0))
+
+
+@jit
+def braid_volume_m3(length_m: float, thread_length_sq_m2: float, four_pi_turns_sq: float) -> float:
+    """V = (b² L − L³) / (4 π n²): the volume a braid of thread length b, n turns encloses."""
+    return (thread_length_sq_m2 * length_m - length_m**3) / four_pi_turns_sq
+
+
+@jit
+def braid_dvdl_m2(length_m: float, thread_length_sq_m2: float, four_pi_turns_sq: float) -> float:
+    """dV/dL = (b² − 3 L²) / (4 π n²) (negative where shortening swallows volume)."""
+    return (thread_length_sq_m2 - 3.0 * length_m * length_m) / four_pi_turns_sq
+
+
+_volume = python_version(braid_volume_m3)
+_dvdl = python_version(braid_dvdl_m2)
 
 
 @dataclass(frozen=True)
@@ -53,16 +70,19 @@ class Braid:
 
     def volume_m3(self, length_m: float | FloatArray) -> float | FloatArray:
         """Enclosed volume V = (b² L − L³) / (4 π n²)."""
-        L = np.asarray(length_m, dtype=np.float64)
-        return (self.thread_length_m**2 * L - L**3) / (4.0 * math.pi * self.turns**2)
+        return _volume(np.asarray(length_m, dtype=np.float64), *self.volume_constants)  # type: ignore[no-any-return]
+
+    @property
+    def volume_constants(self) -> tuple[float, float]:
+        """(b², 4 π n²): what :func:`braid_volume_m3` and :func:`braid_dvdl_m2` take."""
+        return (self.thread_length_m**2, 4.0 * math.pi * self.turns**2)
 
     def volume_per_contraction_m3_per_m(self, length_m: float | FloatArray) -> float | FloatArray:
         """−dV/dL = (3 L² − b²) / (4 π n²): the volume swallowed per metre of contraction.
 
         By virtual work this is also the contractile force per pascal (F = −P dV/dL).
         """
-        L = np.asarray(length_m)
-        return (3.0 * L**2 - self.thread_length_m**2) / (4.0 * math.pi * self.turns**2)
+        return -_dvdl(np.asarray(length_m, dtype=np.float64), *self.volume_constants)  # type: ignore[no-any-return]
 
     @property
     def max_contraction(self) -> float:

@@ -16,9 +16,42 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from hamlab._jit import jit
+from hamlab._math import quadratic
 from hamlab.params.models import DampingPolynomial, MuscleParams, StiffnessPolynomial
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Layout of the 12 passive coefficients (ascending powers) in a packed vector, from its
+#: offset: K_i, K_d, C_i, C_d.
+N_PASSIVE = 12
+
+
+@jit
+def passive_force_n(x: float, v: float, c: FloatArray, i0: int) -> float:
+    """−C(v) v − K(x) x of one muscle; coefficients at ``c[i0 : i0 + 12]`` (see
+    :data:`N_PASSIVE`). The muscle is inflating while it contracts or rests (v ≥ 0),
+    deflating while it extends: the one place this switch is written."""
+    if v >= 0.0:
+        k = quadratic(x, c[i0], c[i0 + 1], c[i0 + 2])
+        d = quadratic(v, c[i0 + 6], c[i0 + 7], c[i0 + 8])
+    else:
+        k = quadratic(x, c[i0 + 3], c[i0 + 4], c[i0 + 5])
+        d = quadratic(v, c[i0 + 9], c[i0 + 10], c[i0 + 11])
+    return float(-d * v - k * x)
+
+
+def pack_passive(muscle: MuscleParams) -> FloatArray:
+    """The 12 coefficients :func:`passive_force_n` takes, from a preset's muscle."""
+    return np.array(
+        [
+            *muscle.stiffness_inflation.coefficients(),
+            *muscle.stiffness_deflation.coefficients(),
+            *muscle.damping_inflation.coefficients(),
+            *muscle.damping_deflation.coefficients(),
+        ],
+        dtype=np.float64,
+    )
 
 
 @dataclass(frozen=True)
@@ -53,8 +86,20 @@ class PassiveElement:
         ``inflating`` defaults to the direction of motion (contracting, ẋ ≥ 0, is
         inflation), which is how the hanging-mass tests distinguish the two phases.
         """
-        infl = v_m_per_s >= 0.0 if inflating is None else inflating
-        return -self.damping_n_s_per_m(v_m_per_s, infl) * v_m_per_s - self.stiffness_n_per_m(x_m, infl) * x_m
+        c = np.array(
+            [
+                *self.stiffness_inflation.coefficients(),
+                *self.stiffness_deflation.coefficients(),
+                *self.damping_inflation.coefficients(),
+                *self.damping_deflation.coefficients(),
+            ]
+        )
+        if inflating is None:
+            return float(passive_force_n(float(x_m), float(v_m_per_s), c, 0))
+        return (
+            -self.damping_n_s_per_m(v_m_per_s, inflating) * v_m_per_s
+            - self.stiffness_n_per_m(x_m, inflating) * x_m
+        )
 
 
 def hanging_mass_dynamics(

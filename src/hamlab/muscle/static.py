@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from hamlab._jit import jit, python_version
 from hamlab.params.models import BraidGeometry
 
 FloatArray = npt.NDArray[np.float64]
@@ -47,6 +48,27 @@ def chou_hannaford_force_n(
     return tondu_lopez_force_n(pressure_pa, contraction, rest_diameter_m, braid_angle_rad, 1.0)
 
 
+@jit
+def tondu_lopez_per_pa_m2(contraction: float, area_m2: float, a: float, b: float, k: float) -> float:
+    """Force per pascal of eq. (3.3), area (a (1 − k ε)² − b), with the constants of
+    :func:`law_constants`: the one place the Tondu–Lopez (k = 1: Chou–Hannaford) law is
+    written. Raw: negative past the maximum contraction."""
+    q = 1.0 - k * contraction
+    return area_m2 * (a * q * q - b)
+
+
+def law_constants(rest_diameter_m: float, braid_angle_rad: float) -> tuple[float, float, float]:
+    """(π D0²/4, 3/tan²α0, 1/sin²α0): the constants :func:`tondu_lopez_per_pa_m2` takes."""
+    return (
+        math.pi * rest_diameter_m**2 / 4.0,
+        3.0 / math.tan(braid_angle_rad) ** 2,
+        1.0 / math.sin(braid_angle_rad) ** 2,
+    )
+
+
+_per_pa = python_version(tondu_lopez_per_pa_m2)
+
+
 def tondu_lopez_force_n(
     pressure_pa: ArrayLike,
     contraction: ArrayLike,
@@ -60,10 +82,9 @@ def tondu_lopez_force_n(
     muscle; it leaves the force at ε = 0 unchanged and moves the zero-force contraction
     to ε_max / k.
     """
-    a = 3.0 / math.tan(braid_angle_rad) ** 2
-    b = 1.0 / math.sin(braid_angle_rad) ** 2
-    eps = np.asarray(contraction)
-    return np.asarray(pressure_pa) * (math.pi * rest_diameter_m**2 / 4.0) * (a * (1.0 - k * eps) ** 2 - b)
+    area, a, b = law_constants(rest_diameter_m, braid_angle_rad)
+    out: ArrayLike = np.asarray(pressure_pa) * _per_pa(np.asarray(contraction, dtype=float), area, a, b, k)
+    return out
 
 
 def contraction_of(length_m: ArrayLike, rest_length_m: float) -> ArrayLike:

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field, model_validator
 
+from hamlab._math import quadratic
 from hamlab.errors import ConfigError
 from hamlab.params.base import _Params
 from hamlab.params.twin import TwinParams
@@ -32,7 +33,7 @@ class StiffnessPolynomial(_Params):
     a2_n_per_m3: float = 0.0
 
     def __call__(self, x_m: float) -> float:
-        return self.a0_n_per_m + x_m * (self.a1_n_per_m2 + x_m * self.a2_n_per_m3)
+        return float(quadratic(float(x_m), self.a0_n_per_m, self.a1_n_per_m2, self.a2_n_per_m3))
 
     def coefficients(self) -> tuple[float, float, float]:
         """(a0, a1, a2), ascending powers."""
@@ -62,7 +63,7 @@ class DampingPolynomial(_Params):
         return self
 
     def __call__(self, v_m_per_s: float) -> float:
-        return self.b0_n_s_per_m + v_m_per_s * (self.b1_n_s2_per_m2 + v_m_per_s * self.b2_n_s3_per_m3)
+        return float(quadratic(float(v_m_per_s), self.b0_n_s_per_m, self.b1_n_s2_per_m2, self.b2_n_s3_per_m3))
 
     def coefficients(self) -> tuple[float, float, float]:
         """(b0, b1, b2), ascending powers."""
@@ -250,6 +251,36 @@ class SimulationParams(_Params):
     transient_s: float = Field(ge=0.0)
 
 
+class SafetyParams(_Params):
+    """Interlocks, checked on the measured signals every sample in every loop (simulated
+    or real), none of which a controller can bypass (:mod:`hamlab.loop.interlocks`).
+
+    A check whose signal is not measured (the thesis plant has no pressures) is skipped;
+    a non-finite reading of a signal the controller needs always trips.
+    ``max_command_rate_per_s`` is in input ranges per second (1000: the full range in
+    1 ms). ``safe_state``: ``"plant-default"`` is command zero on the twin's voltage
+    input (the worm gear holds the load), the measured rod position in position mode,
+    and the last applied U on the thesis plant (whose input has no actuator to stop).
+    """
+
+    angle_min_rad: float = Field(gt=-math.pi / 2, lt=math.pi / 2)
+    angle_max_rad: float = Field(gt=-math.pi / 2, lt=math.pi / 2)
+    max_line_pressure_pa: float = Field(gt=0.0)
+    rod_tolerance_m: float = Field(ge=0.0)
+    max_actuator_force_n: float = Field(gt=0.0)
+    max_command_rate_per_s: float = Field(gt=0.0)
+    duty_budget: bool = True
+    safe_state: Literal["plant-default", "zero", "hold-last"] = "plant-default"
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.angle_min_rad < self.angle_max_rad:
+            raise ValueError(
+                f"angle_min_rad ({self.angle_min_rad}) must be < angle_max_rad ({self.angle_max_rad})"
+            )
+        return self
+
+
 class RigParams(_Params):
     """Everything that defines a rig: a preset file holds exactly this."""
 
@@ -261,6 +292,7 @@ class RigParams(_Params):
     sensor: SensorParams
     controller: ControllerParams
     simulation: SimulationParams
+    safety: SafetyParams
     twin: TwinParams
 
     @model_validator(mode="after")

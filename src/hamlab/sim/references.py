@@ -30,7 +30,18 @@ FloatArray = npt.NDArray[np.float64]
 
 
 class Reference(abc.ABC):
-    """A reference angle trajectory."""
+    """A reference angle trajectory.
+
+    Loops read it causally, one sample at a time (:meth:`at`); a *live* reference (a
+    panel's setpoint, a stream being written) has no future to presample, so the
+    simulator runs it in the plain loop.
+    """
+
+    live: bool = False
+
+    def at(self, t_s: float) -> FloatArray:
+        """(angle, rate, acceleration) at one time, from nothing later than ``t_s``."""
+        return np.asarray(self.sample(np.array([float(t_s)]))[0], dtype=np.float64)
 
     @abc.abstractmethod
     def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -123,6 +134,7 @@ class CsvReference(Reference):
         *,
         smoothing: float | None = None,
         source: str = "reference",
+        causal: bool = False,
     ) -> None:
         from scipy.interpolate import CubicSpline, make_smoothing_spline
 
@@ -146,6 +158,8 @@ class CsvReference(Reference):
         if smoothing is not None and not (math.isfinite(smoothing) and smoothing >= 0):
             raise ConfigError(f"reference smoothing = {smoothing!r} must be >= 0")
         self.source = source
+        self.causal = bool(causal)
+        self._t, self._y = t, y
         self.t_start_s, self.t_end_s = float(t[0]), float(t[-1])
         if smoothing == 0.0:
             self._spline = CubicSpline(t, y)
@@ -155,7 +169,9 @@ class CsvReference(Reference):
         self._d2 = self._spline.derivative(2)
 
     @classmethod
-    def from_csv(cls, path: str | Path, *, smoothing: float | None = None) -> CsvReference:
+    def from_csv(
+        cls, path: str | Path, *, smoothing: float | None = None, causal: bool = False
+    ) -> CsvReference:
         """Read ``time_s`` and ``angle_deg`` (or ``angle_rad``); ``#`` lines are comments."""
         import pandas as pd
 
@@ -177,10 +193,12 @@ class CsvReference(Reference):
         else:
             raise DataError(f"{p}: missing column 'angle_deg' or 'angle_rad' (found: {', '.join(cols)})")
         t = pd.to_numeric(frame["time_s"], errors="coerce").to_numpy(float)
-        return cls(t, angle, smoothing=smoothing, source=str(p))
+        return cls(t, angle, smoothing=smoothing, source=str(p), causal=causal)
 
     def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         t = np.asarray(t_s, dtype=float)
+        if self.causal:
+            return self._evaluate_causal(t)
         tc = np.clip(t, self.t_start_s, self.t_end_s)
         inside = (t >= self.t_start_s) & (t <= self.t_end_s)
         return (
@@ -189,8 +207,50 @@ class CsvReference(Reference):
             np.where(inside, self._d2(tc), 0.0),
         )
 
+    def _evaluate_causal(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The latest recorded sample at or before t (held), its backward differences for
+        the rate and acceleration: what a loop reading a file as it is written can know."""
+        ts, ys = self._t, self._y
+        i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 1)
+        i1 = np.maximum(i - 1, 0)
+        i2 = np.maximum(i - 2, 0)
+        dt1 = np.where(i > i1, ts[i] - ts[i1], 1.0)
+        dt2 = np.where(i1 > i2, ts[i1] - ts[i2], 1.0)
+        r1 = np.where(i > i1, (ys[i] - ys[i1]) / dt1, 0.0)
+        r0 = np.where(i1 > i2, (ys[i1] - ys[i2]) / dt2, 0.0)
+        acc = np.where(i > i2, (r1 - r0) / np.where(i > i1, dt1, 1.0), 0.0)
+        inside = (t >= self.t_start_s) & (t <= self.t_end_s)
+        return ys[i].astype(float), np.where(inside, r1, 0.0), np.where(inside & (i >= 2), acc, 0.0)
+
     def describe(self) -> str:
-        return f"recorded reference {self.source}"
+        return f"recorded reference {self.source}" + (" (causal)" if self.causal else "")
+
+
+class LiveReference(Reference):
+    """A setpoint set from outside the loop (a panel, a script): ``set()`` takes effect
+    at the next sample. Thread-safe for one writer; derivatives are what was set."""
+
+    live = True
+
+    def __init__(self, angle_rad: float = 0.0) -> None:
+        self._value = np.array([float(angle_rad), 0.0, 0.0])
+
+    def set(self, angle_rad: float, rate_rad_per_s: float = 0.0, accel_rad_per_s2: float = 0.0) -> None:
+        values = (float(angle_rad), float(rate_rad_per_s), float(accel_rad_per_s2))
+        if not all(math.isfinite(v) for v in values):
+            raise ConfigError(f"live reference {values!r}: expected finite numbers")
+        self._value = np.array(values)  # one reference swap: readers see old or new, whole
+
+    def at(self, t_s: float) -> FloatArray:
+        return self._value
+
+    def evaluate(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.asarray(t_s, dtype=float)
+        v = self._value
+        return np.full(t.shape, v[0]), np.full(t.shape, v[1]), np.full(t.shape, v[2])
+
+    def describe(self) -> str:
+        return "live setpoint"
 
 
 def _minimum_jerk(tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -6,7 +6,6 @@ for the angles, since that is what people read.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -14,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from hamlab.loop.interlocks import TripEvent
 from hamlab.sim.metrics import TrackingMetrics, tracking_metrics
 
 if TYPE_CHECKING:
@@ -51,6 +51,12 @@ class SimulationResult:
     extra: dict[str, FloatArray] = field(default_factory=dict)
     limits: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    #: The interlocks' trip (time, reason, values), or None; from then on the command
+    #: written was the safe one (``tripped`` marks those samples).
+    trip: TripEvent | None = None
+    tripped: npt.NDArray[np.bool_] | None = None
+    #: The plant's monitor statistics (true values: peak pressures, duty budget, ...).
+    monitors: dict[str, float] = field(default_factory=dict)
 
     @property
     def metrics(self) -> TrackingMetrics:
@@ -87,6 +93,7 @@ class SimulationResult:
             f"input_command_{self.input_unit.lower()}": self.input_command,
             f"input_applied_{self.input_unit.lower()}": self.input_applied,
             "stop_contact": self.stop_contact.astype(np.int8),
+            **({"tripped": self.tripped.astype(np.int8)} if self.tripped is not None else {}),
             **self.extra,
             "reference_deg": np.degrees(self.reference_rad),
             "theta_deg": np.degrees(self.theta_rad),
@@ -116,6 +123,7 @@ class SimulationResult:
             "input_unit": self.input_unit,
             **self.info,
             **({"limits": self.limits} if self.limits else {}),
+            "trip": None if self.trip is None else self.trip.to_dict(),
         }
 
     def plot(self, path: str | Path | None = None, *, title: str | None = None) -> Figure:
@@ -126,6 +134,3 @@ class SimulationResult:
         from hamlab.sim.plotting import plot_result
 
         return plot_result(self, path=path, title=title)
-
-    def to_json(self) -> str:
-        return json.dumps(self.summary(), indent=2, default=float)

@@ -1,9 +1,12 @@
 """Closed-loop simulation of a plant under a sampled controller: one run, or a batch.
 
-:func:`simulate` runs the compiled loop of :mod:`hamlab.sim.kernel` and returns a
-:class:`~hamlab.sim.result.SimulationResult`. :func:`simulate_batch` runs thousands of
-plant variants on all cores and returns their metrics. :mod:`hamlab.sim.reference_loop`
-holds the slow, plain-Python loop the tests compare both with.
+:func:`simulate` is :func:`hamlab.loop.runner.run_loop` over a simulated plant
+(:class:`~hamlab.sim.sim_io.SimulatedIO`) and a virtual clock. For the (controller law,
+plant) pairs of :mod:`hamlab.sim.fastpath` it runs, by default, the compiled fast path
+assembled from the same parts; the two agree to rounding (the tests compare commands,
+trajectories, monitors, trips and the controller's final state for every pair).
+Everything else runs in the plain loop, with every monitor and interlock.
+:func:`simulate_batch` runs thousands of plant variants on all cores.
 """
 
 from __future__ import annotations
@@ -12,25 +15,36 @@ import math
 import sys
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from hamlab.control.base import KIND_OPEN_LOOP, Controller, Measurement, ReferenceSample
-from hamlab.control.open_loop import OpenLoop
+from hamlab.control.base import Controller
+from hamlab.control.estimators import Estimator, FilteredDifference, IdealVelocity, estimator_for
+from hamlab.control.signals import Measurement, ReferenceSample
 from hamlab.errors import ConfigError
-from hamlab.params.models import RigParams, SensorParams
-from hamlab.plant import thesis
-from hamlab.plant import twin_model as tm
-from hamlab.plant.model import ThesisPlant
-from hamlab.plant.twin import TwinPlant
-from hamlab.sim import kernel, kernel_twin
+from hamlab.loop.clock import VirtualClock
+from hamlab.loop.interlocks import I_CODE, I_T, I_TRIPPED, Interlocks, TripEvent, event_from_state
+from hamlab.loop.runner import check_pair, run_loop
+from hamlab.params.models import SensorParams
+from hamlab.sim import bookkeeping as bk
+from hamlab.sim import fastpath
 from hamlab.sim.references import Reference
 from hamlab.sim.result import SimulationResult
-from hamlab.sim.sensor import noise_sequence, pack_sensor
+from hamlab.sim.sensor import noise_samples, pack_sensor, stream_seeds
+from hamlab.sim.sim_io import SimulatedIO, SimulationLogger
 
 FloatArray = npt.NDArray[np.float64]
+LoopChoice = Literal["auto", "compiled", "python"]
+
+#: A single run records (n + 1) rows of about 20 float64 columns: refuse what cannot fit.
+MAX_SAMPLES = 20_000_000
+
+
+class LimitWarning(UserWarning):
+    """A rig limit was exceeded or an interlock tripped (pressure rating, stroke, holding
+    force, duty cycle, joint angle, a non-finite signal)."""
 
 
 @dataclass(frozen=True)
@@ -42,18 +56,22 @@ class LoopSetup:
     sample_period_s: float
     time_s: FloatArray
     ref: FloatArray
-    u_open: FloatArray
     x0: FloatArray
     sensor: SensorParams
     transient_s: float
     i_start: int
 
 
-Plant = ThesisPlant | TwinPlant
+def _check_plant(plant: Any) -> None:
+    for attr in ("parts", "packed", "params", "input_limits", "initial_state", "hold_input", "kind"):
+        if not hasattr(plant, attr):
+            raise ConfigError(
+                f"plant = {plant!r} is not a hamlab plant (ThesisPlant, TwinPlant): it has no {attr!r}"
+            )
 
 
 def prepare(
-    plant: Plant,
+    plant: Any,
     controller: Controller,
     reference: Reference,
     *,
@@ -62,11 +80,27 @@ def prepare(
     initial_state: npt.ArrayLike | None = None,
     transient_s: float | None = None,
 ) -> LoopSetup:
-    """Resolve the time grid, reference samples and initial state of a run."""
+    """Resolve and check the time grid, reference samples and initial state of a run."""
+    _check_plant(plant)
+    if not isinstance(controller, Controller):
+        raise ConfigError(f"controller = {controller!r} is not a hamlab Controller")
+    if not isinstance(reference, Reference):
+        raise ConfigError(f"reference = {reference!r} is not a hamlab Reference (Sine, Step, CsvReference)")
     ts = controller.sample_period_s
-    if not (isinstance(duration_s, float | int) and math.isfinite(duration_s) and duration_s > 0):
+    if not (
+        isinstance(duration_s, float | int)
+        and not isinstance(duration_s, bool)
+        and math.isfinite(duration_s)
+        and duration_s > 0
+    ):
         raise ConfigError(f"duration_s = {duration_s!r} is invalid: expected a number > 0")
-    n = round(duration_s / ts)
+    n_float = duration_s / ts
+    if n_float > MAX_SAMPLES:
+        raise ConfigError(
+            f"duration_s = {duration_s!r} at a sample period of {ts:g} s is {n_float:.3g} samples, "
+            f"more than the {MAX_SAMPLES:.0e} a run may hold: shorten the run or lengthen the period"
+        )
+    n = round(n_float)
     if n < 2:
         raise ConfigError(f"duration_s = {duration_s!r} is shorter than two controller samples of {ts:g} s")
     if abs(n * ts - duration_s) > 1e-6 * max(duration_s, 1.0):
@@ -76,28 +110,37 @@ def prepare(
         )
     max_step = plant.params.simulation.max_plant_step_s
     n_sub = max(1, math.ceil(ts / max_step - 1e-9))
+    if n * n_sub > 20 * MAX_SAMPLES:
+        raise ConfigError(
+            f"simulation.max_plant_step_s = {max_step!r} needs {n * n_sub:.3g} plant steps for this run, "
+            f"more than {20 * MAX_SAMPLES:.0e}: use a larger step"
+        )
     t = np.arange(n + 1, dtype=np.float64) * ts
     ref = reference.sample(t)
     if initial_state is None:
-        x0 = plant.initial_state(float(ref[0, 0]))
+        x0 = np.asarray(plant.initial_state(float(ref[0, 0])), dtype=float)
     else:
-        x0 = np.asarray(initial_state, dtype=float).reshape(-1)
+        try:
+            x0 = np.asarray(initial_state, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            x0 = np.full(0, np.nan)
         if x0.shape != (len(plant.state_names),) or not np.all(np.isfinite(x0)):
             raise ConfigError(
                 f"initial_state = {initial_state!r} is invalid: expected "
                 f"{len(plant.state_names)} finite numbers {plant.state_names}"
             )
-    u_open = controller.command_at(t) if isinstance(controller, OpenLoop) else np.zeros(0)
     tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
     if not 0 <= tr < n * ts:
-        raise ConfigError(f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration")
+        raise ConfigError(
+            f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration "
+            f"(set it with --transient)"
+        )
     return LoopSetup(
         n=n,
         n_sub=n_sub,
         sample_period_s=ts,
         time_s=t,
         ref=ref,
-        u_open=u_open,
         x0=x0,
         sensor=sensor if sensor is not None else plant.params.sensor,
         transient_s=tr,
@@ -106,20 +149,47 @@ def prepare(
 
 
 def _start_controller(
-    controller: Controller, plant: Plant, setup: LoopSetup, hold_start: bool, seed: int | None
+    controller: Controller, plant: Any, setup: LoopSetup, hold_start: bool, seed: int | None
 ) -> None:
     controller.reset(seed=seed)
     if hold_start:
-        th0 = float(setup.x0[0])
         controller.bumpless_start(
             plant.hold_input(setup.x0),
-            Measurement(th0, float(setup.x0[1])),
+            Measurement(float(setup.x0[0]), float(setup.x0[1])),
             ReferenceSample(*setup.ref[0]),
         )
 
 
+def _interlocks(plant: Any, controller: Controller, enabled: bool) -> Interlocks:
+    return Interlocks.for_run(
+        plant.params.safety,
+        input_limits=plant.input_limits,
+        requires=controller.requires,
+        plant_kind=plant.kind,
+        params=plant.params,
+        enabled=enabled,
+    )
+
+
+class _GridReference:
+    """A reference read sample by sample (causally) from its values on the clock's grid."""
+
+    def __init__(self, reference: Reference, times: FloatArray, values: FloatArray) -> None:
+        self.reference = reference
+        self._times = times
+        self._values = values
+        self._k = 0
+
+    def at(self, t_s: float) -> FloatArray:
+        k = self._k
+        if k < self._times.size and self._times[k] == t_s:
+            self._k += 1
+            return np.asarray(self._values[k], dtype=np.float64)
+        return self.reference.at(t_s)
+
+
 def simulate(
-    plant: Plant,
+    plant: Any,
     controller: Controller,
     reference: Reference,
     *,
@@ -129,6 +199,11 @@ def simulate(
     initial_state: npt.ArrayLike | None = None,
     transient_s: float | None = None,
     hold_start: bool = True,
+    loop: LoopChoice = "auto",
+    estimator: Estimator | None = None,
+    interlocks: bool = True,
+    integrator: Literal["rk4", "solve_ivp"] = "rk4",
+    clock_jitter: float = 0.0,
 ) -> SimulationResult:
     """Simulate the closed loop for ``duration_s`` (a whole number of controller samples).
 
@@ -136,19 +211,38 @@ def simulate(
     ----------
     plant, controller, reference
         What to run. The controller's ``sample_period_s`` sets the sampling; the plant
-        integrates with fixed RK4 steps of at most ``simulation.max_plant_step_s``.
+        integrates with fixed RK4 steps of at most ``simulation.max_plant_step_s``. A
+        controller whose output unit is not the plant's input is refused.
     sensor
         Sensor settings; default the plant preset's ``[sensor]``.
     seed
-        Seeds the sensor noise (if any): the same seed gives the same run.
+        Seeds the sensor noise (if any): the same seed gives the same run, and the same
+        noise as variant 0 of a batch with that seed. Any integer.
     initial_state
-        (θ, θ̇) at t = 0; default at rest at the reference's initial angle.
+        The plant's state at t = 0; default at rest at the reference's initial angle.
     transient_s
         Start of the metrics window; default the preset's ``simulation.transient_s``.
     hold_start
-        Start the controller bumplessly at the input that holds the initial angle, as
+        Start the controller bumplessly at the input that holds the initial state, as
         the rig's valves pre-set the muscles before the loop is closed (this matters
         only for controllers with state, i.e. PID's integrator).
+    loop
+        ``"compiled"``: the fast path (refused, in one line, for a pair it does not
+        have); ``"python"``: the plain loop; ``"auto"``: compiled where the pair is
+        registered and the options allow, else the plain loop. Both give the same
+        results, monitors and trips.
+    estimator
+        What makes the controller's measurement from the readings; default the
+        preset's ``[sensor].velocity`` (a filtered difference of the angle).
+    interlocks
+        Check the preset's ``[safety]`` limits (the non-finite checks always run). A
+        trip latches the safe command for the rest of the run and is ``result.trip``.
+    integrator
+        ``"solve_ivp"`` integrates each hold interval with SciPy's DOP853 instead of
+        RK4 (an independent check; plain loop only).
+    clock_jitter
+        Draw the sample intervals uniform in [1 − j, 1 + j] T (seeded): what a rig's
+        clock does (plain loop only).
 
     Examples
     --------
@@ -162,22 +256,10 @@ def simulate(
     >>> bool(res.metrics.max_error_deg < 0.5)
     True
     """
-    try:
-        controller.kernel_spec()
-    except NotImplementedError:  # a controller in plain Python: the plain-Python loop runs it
-        from hamlab.sim.reference_loop import simulate_python
-
-        return simulate_python(
-            plant,
-            controller,
-            reference,
-            duration_s=duration_s,
-            sensor=sensor,
-            seed=seed,
-            initial_state=initial_state,
-            transient_s=transient_s,
-            hold_start=hold_start,
-        )
+    if loop not in ("auto", "compiled", "python"):
+        raise ConfigError(f"loop = {loop!r}: expected 'auto', 'compiled' or 'python'")
+    if integrator not in ("rk4", "solve_ivp"):
+        raise ConfigError(f"integrator = {integrator!r}: expected 'rk4' or 'solve_ivp'")
     setup = prepare(
         plant,
         controller,
@@ -187,133 +269,157 @@ def simulate(
         initial_state=initial_state,
         transient_s=transient_s,
     )
+    check_pair(controller, plant.input_unit, plant.measured, plant.kind)
+    est = estimator if estimator is not None else estimator_for(setup.sensor)
+    if not isinstance(est, Estimator):
+        raise ConfigError(f"estimator = {estimator!r} is not a hamlab Estimator")
+    fast = fastpath.lookup(controller, plant.kind)
+    why_not = None
+    if fast is None:
+        why_not = f"{type(controller).__name__} on the {plant.kind} plant is not in the compiled table"
+    elif type(est) not in (FilteredDifference, IdealVelocity):
+        why_not = f"the estimator {type(est).__name__} has no compiled core"
+    elif integrator != "rk4" or clock_jitter != 0.0:
+        why_not = "solve_ivp and a jittered clock run in the plain loop only"
+    elif getattr(reference, "live", False):
+        why_not = "a live reference is read sample by sample in the plain loop"
+    if loop == "compiled" and why_not is not None:
+        pairs = ", ".join(f"{law} on {p}" for law, p in fastpath.supported_pairs())
+        raise ConfigError(f"no compiled loop: {why_not} (compiled pairs: {pairs}); use loop='python'")
+    use_fast = loop != "python" and why_not is None
     _start_controller(controller, plant, setup, hold_start, seed)
-    spec = controller.kernel_spec()
+    est.reset()
+    ilk = _interlocks(plant, controller, interlocks)
     sp = setup.sensor
-    noise = noise_sequence(sp, setup.n + 1, seed)
-    q = pack_sensor(sp, setup.sample_period_s)
-    lo, hi = plant.input_limits
-    if isinstance(plant, TwinPlant):
-        act = plant.params.twin.actuator
-        out = np.empty((setup.n + 1, kernel_twin.N_COLS))
-        stats = kernel_twin.run_twin_core(
-            setup.x0,
-            setup.n,
-            setup.n_sub,
-            setup.sample_period_s,
-            plant.packed,
-            spec.kind,
-            spec.params,
-            spec.state.copy(),
-            spec.model,
-            setup.ref,
-            setup.u_open,
-            noise,
-            0.0,
-            q,
-            np.zeros(3),
-            lo,
-            hi,
-            setup.i_start,
-            act.duty_cycle,
-            act.duty_budget_s,
-            True,
-            out,
-        )
+    seed0 = int(stream_seeds(seed, 1)[0])
+    if use_fast and fast is not None:
+        out = np.full((setup.n + 1, bk.n_columns(plant.parts.N_EXTRA)), np.nan)
+        stats = bk.new_stats()
+        mon = plant.parts.monitors_init(plant.packed)
+        x = setup.x0.copy()
+        cst = controller.state_vector
+        fast[0](x, setup.n, setup.n_sub, setup.sample_period_s, plant.packed, controller._params, cst,
+                setup.ref, sp.noise_std_rad, seed0, pack_sensor(sp), est.q, est.state, ilk.limits, ilk.state,
+                setup.i_start, True, out, stats, mon,
+                np.asarray(controller.diagnostic_index, dtype=np.int64))  # fmt: skip
+        controller.load_state(cst, float(setup.time_s[-1]))
+        times, refs = setup.time_s, setup.ref
     else:
-        out = np.empty((setup.n + 1, kernel.N_COLS))
-        stats = kernel.run_core(
-            float(setup.x0[0]),
-            float(setup.x0[1]),
-            setup.n,
-            setup.n_sub,
-            setup.sample_period_s,
-            plant.packed,
-            spec.kind,
-            spec.params,
-            spec.state.copy(),
-            spec.model,
-            setup.ref,
-            setup.u_open,
-            noise,
-            0.0,
-            q,
-            np.zeros(3),
-            lo,
-            hi,
-            setup.i_start,
-            True,
-            out,
+        noise = noise_samples(seed0, setup.n + 1, sp.noise_std_rad)
+        io_cls = _SolveIvpIO if integrator == "solve_ivp" else SimulatedIO
+        io = io_cls(plant, setup.x0, sensor=sp, noise_rad=noise)
+        clock = VirtualClock(setup.sample_period_s, setup.n, io.advance, jitter=clock_jitter, seed=seed)
+        logger = SimulationLogger(io, controller, setup.n + 1, setup.i_start)
+        values = setup.ref if clock_jitter == 0.0 else reference.sample(clock.times)
+        run_loop(io, controller, est, _GridReference(reference, clock.times, values), clock, ilk, logger)
+        out, stats, mon = logger.out, logger.stats, io.monitors
+        stats[bk.S_FINAL_THETA] = io.x[0]
+        if io.failed:
+            stats[bk.S_DIVERGED] = 1.0
+        times, refs = clock.times, values
+    return make_result(
+        out,
+        stats,
+        mon,
+        ilk.state.copy(),
+        setup,
+        plant,
+        controller,
+        reference,
+        seed,
+        "compiled" if use_fast else "python",
+        times,
+        refs,
+    )
+
+
+class _SolveIvpIO(SimulatedIO):
+    """The plant advanced by SciPy's DOP853 over each hold interval (an independent check)."""
+
+    rtol = 1e-10
+
+    def advance(self, dt_s: float) -> bool:
+        from scipy.integrate import solve_ivp
+
+        u = self.command
+        sol = solve_ivp(
+            lambda _t, z: self.plant.dynamics(_t, z, u),
+            (0.0, dt_s),
+            self.x,
+            method="DOP853",
+            rtol=self.rtol,
+            atol=self.rtol * 1e-2,
         )
-    return make_result(out, stats, setup, plant, controller, reference, seed)
+        self.x[:] = sol.y[:, -1]
+        self.parts.loop_hold(self.x, dt_s, self.p, self.monitors)
+        self._k += 1
+        if not bk.all_finite(self.x):
+            self.failed = True
+            return False
+        return True
 
 
-def _twin_extra_and_limits(
-    out: FloatArray, stats: FloatArray, setup: LoopSetup, plant: TwinPlant
-) -> tuple[dict[str, FloatArray], dict[str, Any]]:
-    K = kernel_twin
-    extra = {
-        "rod_position_m": out[:, K.C_ROD].copy(),
-        "rod_speed_m_per_s": out[:, K.C_ROD_SPEED].copy(),
-        "biceps_pressure_pa": out[:, K.C_PB].copy(),
-        "triceps_pressure_pa": out[:, K.C_PT].copy(),
-        "actuator_force_n": out[:, K.C_F_ACT].copy(),
-        "u_force_n": out[:, K.C_U_FORCE].copy(),
-        "u_desired_n": out[:, K.C_U_DESIRED].copy(),
-        "rod_target_m": out[:, K.C_ROD_TARGET].copy(),
-        "duty_budget_s": out[:, K.C_DUTY].copy(),
-    }
+def _twin_limits(mon: FloatArray, ts: float, plant: Any) -> dict[str, Any]:
+    tm = plant.parts
     tw = plant.params.twin
-    ts = setup.sample_period_s
-    limits: dict[str, Any] = {
+    return {
         "pressure_rating_pa": tw.max_pressure_pa,
-        "max_biceps_pressure_pa": float(stats[K.S_MAX_PB]),
-        "max_triceps_pressure_pa": float(stats[K.S_MAX_PT]),
-        "min_line_pressure_pa": float(stats[K.S_MIN_P]),
-        "over_pressure_s": float(stats[K.S_OVER_PRESSURE_SAMPLES]) * ts,
-        "rod_at_end_of_stroke_s": float(stats[K.S_ROD_LIMIT_SAMPLES]) * ts,
-        "max_actuator_force_n": float(stats[K.S_MAX_F_ACT]),
-        "holding_force_exceeded_s": float(stats[K.S_OVER_HOLDING_SAMPLES]) * ts,
-        "duty_budget_min_s": float(stats[K.S_DUTY_MIN]),
+        "max_biceps_pressure_pa": float(mon[tm.MON_MAX_PB]),
+        "max_triceps_pressure_pa": float(mon[tm.MON_MAX_PT]),
+        "min_line_pressure_pa": float(mon[tm.MON_MIN_P]),
+        "over_pressure_s": float(mon[tm.MON_OVER_PRESSURE]) * ts,
+        "rod_at_end_of_stroke_s": float(mon[tm.MON_ROD_LIMIT]) * ts,
+        "max_actuator_force_n": float(mon[tm.MON_MAX_F_ACT]),
+        "holding_force_exceeded_s": float(mon[tm.MON_OVER_HOLDING]) * ts,
+        "duty_budget_min_s": float(mon[tm.MON_DUTY_MIN]),
         "duty_budget_capacity_s": tw.actuator.duty_budget_s,
     }
-    tripped = []
+
+
+def _exceeded(limits: dict[str, Any], plant: Any) -> list[str]:
+    tw = plant.params.twin
+    out = []
     if limits["over_pressure_s"] > 0:
         peak = max(limits["max_biceps_pressure_pa"], limits["max_triceps_pressure_pa"])
-        tripped.append(
+        out.append(
             f"line pressure above the {tw.max_pressure_pa / 1e6:g} MPa rating for "
             f"{limits['over_pressure_s']:.3g} s (peak {peak / 1e6:.3g} MPa)"
         )
     if limits["rod_at_end_of_stroke_s"] > 0:
-        tripped.append(f"actuator rod at an end of its stroke for {limits['rod_at_end_of_stroke_s']:.3g} s")
+        out.append(f"actuator rod at an end of its stroke for {limits['rod_at_end_of_stroke_s']:.3g} s")
     if limits["holding_force_exceeded_s"] > 0:
-        tripped.append(
+        out.append(
             f"actuator force above its {tw.actuator.static_force_n:g} N holding force for "
             f"{limits['holding_force_exceeded_s']:.3g} s"
         )
     if limits["duty_budget_min_s"] < 0:
-        tripped.append(
+        out.append(
             f"actuator duty cycle exceeded: ran {-limits['duty_budget_min_s']:.3g} s past its "
             f"{tw.actuator.duty_cycle:.0%} thermal budget"
         )
     if limits["min_line_pressure_pa"] < 0:
-        tripped.append(
+        out.append(
             f"a line fell below atmospheric pressure ({limits['min_line_pressure_pa'] / 1e3:.3g} kPa gauge)"
         )
-    limits["tripped"] = tripped
-    return extra, limits
+    return out
 
 
 def make_result(
     out: FloatArray,
     stats: FloatArray,
+    mon: FloatArray,
+    ist: FloatArray,
     setup: LoopSetup,
-    plant: Plant,
+    plant: Any,
     controller: Controller,
     reference: Reference,
     seed: int | None,
+    loop: str,
+    times: FloatArray,
+    refs: FloatArray,
 ) -> SimulationResult:
-    """Wrap a recorded trajectory (columns of the plant's kernel) as a result."""
+    """Wrap a recorded run (columns of :mod:`hamlab.sim.bookkeeping`) as a result."""
+    trip = event_from_state(ist)
     info: dict[str, Any] = {
         "plant": plant.kind,
         "preset": plant.params.name,
@@ -323,35 +429,46 @@ def make_result(
         "plant_step_s": setup.sample_period_s / setup.n_sub,
         "duration_s": setup.n * setup.sample_period_s,
         "seed": seed,
+        "loop": loop,
     }
-    extra: dict[str, FloatArray] = {}
+    parts = plant.parts
+    ne = parts.N_EXTRA
+    extra = {name: out[:, bk.N_BASE_COLS + i].copy() for i, name in enumerate(parts.EXTRA_NAMES)}
+    for j, name in enumerate(controller.diagnostic_names[: bk.N_DIAG]):
+        extra[name] = out[:, bk.N_BASE_COLS + ne + j].copy()
     limits: dict[str, Any] = {}
-    if isinstance(plant, TwinPlant):
-        extra, limits = _twin_extra_and_limits(out, stats, setup, plant)
-        for message in limits["tripped"]:
-            warnings.warn(f"twin: {message}", LimitWarning, stacklevel=3)
+    messages: list[str] = []
+    if plant.kind == "twin":
+        limits = _twin_limits(mon, setup.sample_period_s, plant)
+        messages = [f"twin: {m}" for m in _exceeded(limits, plant)]
+    if trip is not None:
+        limits["trip"] = trip.to_dict()
+        messages.append(f"interlock tripped at {trip.message()}")
+    if messages or plant.kind == "twin":
+        limits["tripped"] = messages
+    for message in messages:
+        warnings.warn(message, LimitWarning, stacklevel=3)
     return SimulationResult(
-        time_s=setup.time_s,
-        reference_rad=setup.ref[:, 0].copy(),
-        reference_rate_rad_per_s=setup.ref[:, 1].copy(),
-        reference_accel_rad_per_s2=setup.ref[:, 2].copy(),
-        theta_rad=out[:, kernel.C_THETA].copy(),
-        omega_rad_per_s=out[:, kernel.C_OMEGA].copy(),
-        theta_measured_rad=out[:, kernel.C_THETA_MEAS].copy(),
-        omega_measured_rad_per_s=out[:, kernel.C_OMEGA_MEAS].copy(),
-        input_command=out[:, kernel.C_U_CMD].copy(),
-        input_applied=out[:, kernel.C_U_APP].copy(),
-        stop_contact=out[:, kernel.C_CONTACT] > 0.5,
+        time_s=times,
+        reference_rad=refs[:, 0].copy(),
+        reference_rate_rad_per_s=refs[:, 1].copy(),
+        reference_accel_rad_per_s2=refs[:, 2].copy(),
+        theta_rad=out[:, bk.C_THETA].copy(),
+        omega_rad_per_s=out[:, bk.C_OMEGA].copy(),
+        theta_measured_rad=out[:, bk.C_THETA_MEAS].copy(),
+        omega_measured_rad_per_s=out[:, bk.C_OMEGA_MEAS].copy(),
+        input_command=out[:, bk.C_U_CMD].copy(),
+        input_applied=out[:, bk.C_U_APP].copy(),
+        stop_contact=out[:, bk.C_CONTACT] > 0.5,
         transient_s=setup.transient_s,
         input_unit=plant.input_unit,
         extra=extra,
         limits=limits,
         info=info,
+        trip=trip,
+        tripped=out[:, bk.C_TRIPPED] > 0.5,
+        monitors=dict(zip(parts.MONITOR_NAMES, (float(v) for v in mon), strict=False)),
     )
-
-
-class LimitWarning(UserWarning):
-    """A rig limit (pressure rating, stroke, holding force, duty cycle) was exceeded."""
 
 
 # --------------------------------------------------------------------------------------
@@ -370,6 +487,9 @@ class BatchResult:
     diverged: npt.NDArray[np.bool_]
     variants: dict[str, FloatArray]
     peak_pressure_pa: FloatArray | None = None
+    tripped: npt.NDArray[np.bool_] | None = None
+    trip_time_s: FloatArray | None = None
+    trip_code: npt.NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.max_error_deg.size)
@@ -377,49 +497,24 @@ class BatchResult:
     def to_pandas(self) -> Any:
         import pandas as pd
 
-        return pd.DataFrame(
-            {
-                **self.variants,
-                "max_error_deg": self.max_error_deg,
-                "rms_error_deg": self.rms_error_deg,
-                "max_abs_input": self.max_abs_input,
-                "stop_contact_s": self.stop_contact_s,
-                "diverged": self.diverged,
-                **({"peak_pressure_pa": self.peak_pressure_pa} if self.peak_pressure_pa is not None else {}),
-            }
-        )
-
-
-def thesis_variants(
-    params: RigParams, n: int, *, spread: float = 0.3, seed: int = 0
-) -> tuple[FloatArray, dict[str, FloatArray]]:
-    """``n`` packed thesis plants with the load mass and each K coefficient of K = K_i + K_d
-    scaled by independent factors uniform in [1 − spread, 1 + spread] (seeded).
-
-    Returns the (n, 13) packed array and the scale factors by name.
-    """
-    if not (isinstance(n, int) and n >= 1):
-        raise ConfigError(f"number of variants n = {n!r} must be an integer >= 1")
-    if not 0 <= spread < 1:
-        raise ConfigError(f"spread = {spread!r} must lie in [0, 1)")
-    rng = np.random.default_rng(seed)
-    scales = {
-        name: rng.uniform(1 - spread, 1 + spread, n)
-        for name in ("load_mass_scale", "k0_scale", "k1_scale", "k2_scale")
-    }
-    j = params.joint
-    out = np.tile(thesis.pack(params), (n, 1))
-    out[:, thesis.I_INERTIA], out[:, thesis.I_W] = j.inertia_and_gravity_torque(
-        j.load_mass_kg * scales["load_mass_scale"]
-    )
-    out[:, thesis.I_K0] *= scales["k0_scale"]
-    out[:, thesis.I_K1] *= scales["k1_scale"]
-    out[:, thesis.I_K2] *= scales["k2_scale"]
-    return np.ascontiguousarray(out), scales
+        cols: dict[str, Any] = {
+            **self.variants,
+            "max_error_deg": self.max_error_deg,
+            "rms_error_deg": self.rms_error_deg,
+            "max_abs_input": self.max_abs_input,
+            "stop_contact_s": self.stop_contact_s,
+            "diverged": self.diverged,
+        }
+        if self.peak_pressure_pa is not None:
+            cols["peak_pressure_pa"] = self.peak_pressure_pa
+        if self.tripped is not None:
+            cols["tripped"] = self.tripped
+            cols["trip_time_s"] = self.trip_time_s
+        return pd.DataFrame(cols)
 
 
 def simulate_batch(
-    plant: Plant,
+    plant: Any,
     controller: Controller,
     reference: Reference,
     variants: FloatArray,
@@ -431,6 +526,7 @@ def simulate_batch(
     seed: int = 0,
     transient_s: float | None = None,
     hold_start: bool = True,
+    interlocks: bool = True,
     variant_info: dict[str, FloatArray] | None = None,
     progress: bool | None = None,
     chunk_size: int = 500,
@@ -438,29 +534,34 @@ def simulate_batch(
     """Run ``controller`` against every packed plant in ``variants`` (rows), on all cores.
 
     ``variants`` are packed parameter vectors of ``plant``'s kind (see
-    :func:`thesis_variants`, :func:`hamlab.experiments.robustness.twin_variants`);
-    ``initial_states`` (one row per variant) default to the plant's initial state, and
-    ``noise_std_rad`` (one per variant) to the sensor's noise. ``plant`` supplies the
-    input limits, the integration step and the defaults; the controller keeps its own
-    model (by default the nominal preset), so this measures robustness to the variants.
-    Noise is seeded per variant from ``seed``. A progress bar (stderr) shows chunks as
-    they finish; by default it is on when stderr is a terminal.
+    :mod:`hamlab.plant.variants`); ``initial_states`` (one row per variant) default to
+    the plant's initial state, and ``noise_std_rad`` (one per variant) to the sensor's
+    noise. ``plant`` supplies the input limits, the safety limits, the integration step
+    and the defaults; the controller keeps its own model (by default the nominal
+    preset), so this measures robustness to the variants. Variant b's noise is the b-th
+    stream of ``seed`` (variant 0's is a single run's with that seed). A progress bar
+    (stderr) shows chunks as they finish; by default it is on when stderr is a terminal.
+    Only pairs of the compiled table run in a batch.
     """
     from tqdm import tqdm
 
-    twin = isinstance(plant, TwinPlant)
-    width = tm.N_TWIN_PACKED if twin else thesis.N_PACKED
-    P = np.ascontiguousarray(np.asarray(variants, dtype=np.float64))
-    if P.ndim != 2 or P.shape[1] != width:
-        raise ConfigError(f"variants must have shape (n, {width}) for the {plant.kind} plant, got {P.shape}")
-    n_var = P.shape[0]
     setup = prepare(
         plant, controller, reference, duration_s=duration_s, sensor=sensor, transient_s=transient_s
     )
+    check_pair(controller, plant.input_unit, plant.measured, plant.kind)
+    fast = fastpath.lookup(controller, plant.kind)
+    if fast is None:
+        pairs = ", ".join(f"{law} on {p}" for law, p in fastpath.supported_pairs())
+        raise ConfigError(
+            f"batches run compiled pairs only: {type(controller).__name__} on the {plant.kind} plant "
+            f"is not one (compiled pairs: {pairs})"
+        )
+    P = np.ascontiguousarray(np.asarray(variants, dtype=np.float64))
+    width = plant.packed.size
+    if P.ndim != 2 or P.shape[1] != width:
+        raise ConfigError(f"variants must have shape (n, {width}) for the {plant.kind} plant, got {P.shape}")
+    n_var = P.shape[0]
     _start_controller(controller, plant, setup, hold_start, seed)
-    spec = controller.kernel_spec()
-    if spec.kind == KIND_OPEN_LOOP and setup.u_open.size == 0:
-        raise ConfigError("open-loop batch runs need an OpenLoop controller")
     sp = setup.sensor
     y0s = (
         np.tile(setup.x0, (n_var, 1))
@@ -474,37 +575,46 @@ def simulate_batch(
     )
     if stds.shape != (n_var,) or np.any(stds < 0) or not np.all(np.isfinite(stds)):
         raise ConfigError(f"noise_std_rad must be {n_var} finite values >= 0")
-    q = pack_sensor(sp, setup.sample_period_s)
-    seeds = np.random.SeedSequence(seed).generate_state(n_var, dtype=np.uint32).astype(np.int64)
-    lo, hi = plant.input_limits
-    K = kernel_twin if twin else kernel
-    stats = np.empty((n_var, K.N_STATS))
+    est = estimator_for(sp)
+    ilk = _interlocks(plant, controller, interlocks)
+    seeds = stream_seeds(seed, n_var)
+    mon0s = np.ascontiguousarray(np.stack([plant.parts.monitors_init(P[b]) for b in range(n_var)]))
+    stats = np.empty((n_var, bk.N_STATS))
+    mons = np.empty_like(mon0s)
+    trips = np.empty((n_var, ilk.state.size))
     show = sys.stderr.isatty() if progress is None else progress
+    batch = fast[1]
     with tqdm(total=n_var, desc="simulating variants", unit="run", disable=not show, file=sys.stderr) as bar:
         for start in range(0, n_var, chunk_size):
             stop = min(start + chunk_size, n_var)
-            common = (setup.n, setup.n_sub, setup.sample_period_s, spec.kind, spec.params, spec.state,
-                      spec.model, setup.ref, setup.u_open, stds[start:stop], seeds[start:stop], q, lo, hi,
-                      setup.i_start)  # fmt: skip
-            if twin:
-                act = plant.params.twin.actuator
-                stats[start:stop] = kernel_twin.run_twin_batch(
-                    P[start:stop], y0s[start:stop], *common, act.duty_cycle, act.duty_budget_s
-                )
-            else:
-                stats[start:stop] = kernel.run_batch_states(P[start:stop], y0s[start:stop], *common)
+            s, m, tr = batch(P[start:stop], y0s[start:stop], setup.n, setup.n_sub, setup.sample_period_s,
+                             controller._params, controller._state, setup.ref, stds[start:stop],
+                             seeds[start:stop], pack_sensor(sp), est.q, ilk.limits, ilk.state, setup.i_start,
+                             bk.new_stats(), mon0s[start:stop])  # fmt: skip
+            stats[start:stop], mons[start:stop], trips[start:stop] = s, m, tr
             bar.update(stop - start)
-    count = np.maximum(stats[:, kernel.S_COUNT], 1.0)
-    diverged = stats[:, kernel.S_DIVERGED] > 0
-    max_err = np.where(diverged, np.inf, np.degrees(stats[:, kernel.S_MAX_ERR]))
-    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, kernel.S_SUM_SQ] / count)))
-    peak = np.maximum(stats[:, K.S_MAX_PB], stats[:, K.S_MAX_PT]) if twin else np.full(n_var, np.nan)
+    count = np.maximum(stats[:, bk.S_COUNT], 1.0)
+    diverged = stats[:, bk.S_DIVERGED] > 0
+    max_err = np.where(diverged, np.inf, np.degrees(stats[:, bk.S_MAX_ERR]))
+    rms = np.where(diverged, np.inf, np.degrees(np.sqrt(stats[:, bk.S_SUM_SQ] / count)))
+    if plant.kind == "twin":
+        tm = plant.parts
+        peak = np.maximum(mons[:, tm.MON_MAX_PB], mons[:, tm.MON_MAX_PT])
+    else:
+        peak = np.full(n_var, np.nan)
+    tripped = trips[:, I_TRIPPED] > 0
     return BatchResult(
         max_error_deg=max_err,
         rms_error_deg=rms,
-        max_abs_input=stats[:, kernel.S_MAX_ABS_U],
-        stop_contact_s=stats[:, kernel.S_CONTACT_SAMPLES] * setup.sample_period_s,
+        max_abs_input=stats[:, bk.S_MAX_ABS_U],
+        stop_contact_s=stats[:, bk.S_CONTACT_SAMPLES] * setup.sample_period_s,
         diverged=diverged,
         variants=variant_info or {},
         peak_pressure_pa=peak,
+        tripped=tripped,
+        trip_time_s=np.where(tripped, trips[:, I_T], np.nan),
+        trip_code=trips[:, I_CODE].astype(np.int64),
     )
+
+
+__all__ = ["BatchResult", "LimitWarning", "TripEvent", "simulate", "simulate_batch"]

@@ -26,7 +26,7 @@ from hamlab.control.open_loop import OpenLoop
 from hamlab.errors import ConfigError, HamlabError
 from hamlab.params.models import RigParams
 from hamlab.params.presets import merge_overrides
-from hamlab.plant.twin import TwinPlant
+from hamlab.plant.twin_plant import TwinPlant
 from hamlab.sim.references import Step
 from hamlab.sim.simulator import LimitWarning, simulate
 from hamlab.sysid.fit import fit_percent, nrmse

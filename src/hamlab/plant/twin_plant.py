@@ -1,6 +1,6 @@
 """The rig twin as a plant object, its static solutions and its workspace.
 
-The equations are in :mod:`hamlab.plant.twin_model`; this module wraps them with the
+The equations are in :mod:`hamlab.plant.twin_dynamics`; this module wraps them with the
 same interface as :class:`~hamlab.plant.ThesisPlant` and adds what a user asks of a rig
 before running it: where it sits still for a given rod position, and which angles and
 force differences it can reach at all.
@@ -19,7 +19,7 @@ from scipy.optimize import brentq
 from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
-from hamlab.plant import twin_model as tm
+from hamlab.plant import twin_dynamics as tm
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -66,6 +66,10 @@ class TwinPlant:
     """
 
     kind = "twin"
+    #: The numba parts the loops assemble (:mod:`hamlab.plant.twin_dynamics`).
+    parts = tm
+    #: Signals its sensors read: the angle, the rod's feedback potentiometer, both lines.
+    measured = ("theta_rad", "rod_position_m", "biceps_pressure_pa", "triceps_pressure_pa")
     state_names = (
         "theta_rad",
         "omega_rad_per_s",

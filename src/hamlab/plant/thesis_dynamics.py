@@ -25,15 +25,16 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import jit, python_version
+from hamlab._math import quadratic
 from hamlab.params.models import RigParams
+from hamlab.plant import joint
 
 FloatArray = npt.NDArray[np.float64]
 
 # Layout of the packed parameter vector.
 I_INERTIA, I_W, I_R, I_K0, I_K1, I_K2, I_C0, I_C1, I_C2, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP = range(13)
 N_PACKED = 13
-_SQRT_HALF = math.sqrt(0.5)
 
 
 def pack(params: RigParams) -> FloatArray:
@@ -69,11 +70,10 @@ def f2(x1: float, x2: float, p: FloatArray) -> float:
     r = p[I_R]
     x = r * s
     v = r * x2 * c
-    k = p[I_K0] + x * (p[I_K1] + x * p[I_K2])
-    cv = p[I_C0] + v * (p[I_C1] + v * p[I_C2])
-    # sin(pi/4 + x1) = (sin x1 + cos x1)/sqrt(2)
-    grav = p[I_W] * _SQRT_HALF * (s + c)
-    return float(-(grav + r * r * cv * x2 * c * c + r * r * k * s * c) / p[I_INERTIA])
+    k = quadratic(x, p[I_K0], p[I_K1], p[I_K2])
+    cv = quadratic(v, p[I_C0], p[I_C1], p[I_C2])
+    grav = joint.gravity_torque_n_m(x1, p[I_W])
+    return float((grav - r * r * cv * x2 * c * c - r * r * k * s * c) / p[I_INERTIA])
 
 
 @jit
@@ -85,11 +85,7 @@ def g2(x1: float, p: FloatArray) -> float:
 @jit
 def stop_torque_n_m(theta: float, omega: float, p: FloatArray) -> float:
     """Torque of the end stops: one-sided spring-damper, only ever pushing back."""
-    if theta > p[I_TMAX]:
-        return float(min(0.0, -p[I_KSTOP] * (theta - p[I_TMAX]) - p[I_CSTOP] * omega))
-    if theta < p[I_TMIN]:
-        return float(max(0.0, -p[I_KSTOP] * (theta - p[I_TMIN]) - p[I_CSTOP] * omega))
-    return 0.0
+    return float(joint.stop_torque_n_m(theta, omega, p[I_TMIN], p[I_TMAX], p[I_KSTOP], p[I_CSTOP]))
 
 
 @jit
@@ -136,6 +132,9 @@ def energy_j(theta: float | FloatArray, omega: float | FloatArray, p: FloatArray
     return np.asarray(0.5 * p[I_INERTIA] * w**2 - p[I_W] * np.cos(np.pi / 4 + th) + spring + stop)
 
 
+_quadratic = python_version(quadratic)
+
+
 def equilibrium_input_n(theta: float | FloatArray, p: FloatArray) -> FloatArray:
     """The U that holds the joint still at θ: the static torque balance of (3.12).
 
@@ -144,5 +143,50 @@ def equilibrium_input_n(theta: float | FloatArray, p: FloatArray) -> FloatArray:
     th = np.asarray(theta, dtype=float)
     r = p[I_R]
     x = r * np.sin(th)
-    k = p[I_K0] + x * (p[I_K1] + x * p[I_K2])
+    k = _quadratic(x, p[I_K0], p[I_K1], p[I_K2])
     return np.asarray(-p[I_W] * np.sin(np.pi / 4 + th) / (r * np.cos(th)) - r * k * np.sin(th))
+
+
+# -- parts of the sample-by-sample loop (uniform across plants; see hamlab.sim.fastpath) --
+
+N_STATES = 2
+#: Plant signals recorded each sample beyond the common ones, and monitor statistics.
+EXTRA_NAMES: tuple[str, ...] = ()
+MONITOR_NAMES: tuple[str, ...] = ()
+N_EXTRA = 0
+N_MONITORS = 0
+
+
+def monitors_init(p: FloatArray) -> FloatArray:
+    """The monitor statistics at the start of a run (none: the thesis plant has no chain)."""
+    del p
+    return np.zeros(max(N_MONITORS, 1))
+
+
+@jit
+def loop_substep(x: FloatArray, u: float, h: float, p: FloatArray, ws: FloatArray) -> None:
+    """One RK4 step of length h under the held input, in place on x."""
+    th, w = rk4_step(x[0], x[1], u, h, p)
+    x[0] = th
+    x[1] = w
+
+
+@jit
+def loop_observe(x: FloatArray, p: FloatArray, truth: FloatArray) -> None:
+    """The plant's true signals in the loop's layout (angle, rate; no rod, no pressures)."""
+    truth[0] = x[0]
+    truth[1] = x[1]
+    truth[2] = np.nan
+    truth[3] = np.nan
+    truth[4] = np.nan
+
+
+@jit
+def loop_sample(x: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: FloatArray) -> float:
+    """Monitors at a sample; returns 1.0 while the joint is past an end stop."""
+    return 1.0 if (x[0] > p[I_TMAX] or x[0] < p[I_TMIN]) else 0.0
+
+
+@jit
+def loop_hold(x: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
+    """Monitors after a hold interval (nothing for the thesis plant)."""

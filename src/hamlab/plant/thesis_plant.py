@@ -3,7 +3,7 @@
 A plant exposes ``dynamics(t, x, u)`` and ``output(t, x, u)`` (pure), a Gymnasium-style
 lifecycle (``reset``, ``step``, ``close``) for loops that drive it sample by sample, and
 ``to_nlsys()`` for python-control. The simulator's compiled loop uses the packed
-parameters and the same equations (:mod:`hamlab.plant.thesis`).
+parameters and the same equations (:mod:`hamlab.plant.thesis_dynamics`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy.typing as npt
 from hamlab.errors import ConfigError
 from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
-from hamlab.plant import thesis
+from hamlab.plant import thesis_dynamics as thesis
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -35,6 +35,10 @@ class ThesisPlant:
     """
 
     kind = "thesis"
+    #: The numba parts the loops assemble (:mod:`hamlab.plant.thesis_dynamics`).
+    parts = thesis
+    #: Signals its sensors read (the angle; the velocity is estimated).
+    measured = ("theta_rad",)
     state_names = ("theta_rad", "omega_rad_per_s")
     input_names = ("u_n",)
     output_names = ("theta_rad",)
@@ -43,7 +47,6 @@ class ThesisPlant:
         self.params = params if params is not None else load_preset("thesis")
         self.packed = thesis.pack(self.params)
         self._state = np.zeros(2)
-        self._t_s = 0.0
 
     # -- pure functions -------------------------------------------------------------
     def dynamics(self, t_s: float, x: npt.ArrayLike, u: npt.ArrayLike) -> FloatArray:
@@ -75,7 +78,7 @@ class ThesisPlant:
         return float(thesis.equilibrium_input_n(theta_rad, self.packed))
 
     def energy_j(self, theta_rad: npt.ArrayLike, omega_rad_per_s: npt.ArrayLike) -> FloatArray:
-        """Stored mechanical energy (see :func:`hamlab.plant.thesis.energy_j`)."""
+        """Stored mechanical energy (see :func:`hamlab.plant.thesis_dynamics.energy_j`)."""
         return thesis.energy_j(np.asarray(theta_rad), np.asarray(omega_rad_per_s), self.packed)
 
     # -- lifecycle ------------------------------------------------------------------
@@ -86,7 +89,6 @@ class ThesisPlant:
         if not np.all(np.isfinite(x0)):
             raise ConfigError(f"plant state {x0.tolist()} must be finite")
         self._state = x0.copy()
-        self._t_s = 0.0
         return self._state.copy()
 
     def step(self, u_n: float, duration_s: float) -> FloatArray:
@@ -101,7 +103,6 @@ class ThesisPlant:
         for _ in range(n):
             th, w = thesis.rk4_step(th, w, u, dt, self.packed)
         self._state = np.array([th, w])
-        self._t_s += duration_s
         return self._state.copy()
 
     def close(self) -> None:

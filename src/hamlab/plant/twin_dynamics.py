@@ -11,7 +11,8 @@ voltage (``input_mode = "voltage"``) or the rod position target (``"position"``)
   L = L_mid ∓ r sin θ; contractile force from the line pressure by the static law,
   F = p (π D0²/4)[3(1 − kε)²/tan²α0 − 1/sin²α0] ≥ 0 (k = 1: Chou–Hannaford, equal to
   −p dV/dL of the same braid volume the line sees); passive −C(ẋ)ẋ − K(x)x per muscle,
-  with inflation coefficients while that muscle contracts, deflation while it extends.
+  with inflation coefficients while that muscle contracts or rests, deflation while it
+  extends (:func:`hamlab.muscle.passive.passive_force_n`).
 * Joint: I θ̈ = −W sin(π/4 + θ) + (F_b − F_t) r cos θ + τ_stop, as (3.5).
 * Actuator: rod speed lags the motor's command (:func:`actuator_speed_command`) by the
   motor time constant; limit switches stop it at both ends of its stroke.
@@ -25,15 +26,18 @@ import numpy as np
 import numpy.typing as npt
 
 from hamlab._jit import jit
-from hamlab.hydraulics.actuator import actuator_speed_command, seal_friction_n
+from hamlab.hydraulics.actuator import actuator_speed_command, duty_budget_update, seal_friction_n
 from hamlab.hydraulics.line import (
     line_compliance_m3_per_pa,
     line_pressure_pa,
     oil_volume_at_zero_gauge_m3,
 )
-from hamlab.muscle.geometry import Braid
+from hamlab.muscle.geometry import Braid, braid_dvdl_m2, braid_volume_m3
+from hamlab.muscle.passive import pack_passive, passive_force_n
+from hamlab.muscle.static import law_constants, tondu_lopez_per_pa_m2
 from hamlab.params.models import RigParams
-from hamlab.plant import thesis
+from hamlab.plant import joint
+from hamlab.plant import thesis_dynamics as thesis
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -89,10 +93,11 @@ FloatArray = npt.NDArray[np.float64]
     I_VOIL0T,
     I_PMAX,
     I_FSTATIC,
-) = range(51)
-N_TWIN_PACKED = 51
+    I_DUTY_CYCLE,
+    I_DUTY_CAP,
+) = range(53)
+N_TWIN_PACKED = 53
 N_TWIN_STATES = 6
-_SQRT_HALF = math.sqrt(0.5)
 
 
 # -- pure per-component pieces ------------------------------------------------------------
@@ -101,20 +106,19 @@ _SQRT_HALF = math.sqrt(0.5)
 @jit
 def force_per_pa_m2(eps: float, p: FloatArray) -> float:
     """Contractile force per pascal at contraction ε (the static law), never negative."""
-    k_eps = 1.0 - p[I_LK] * eps
-    return float(max(p[I_AM] * (p[I_LA] * k_eps * k_eps - p[I_LB]), 0.0))
+    return float(max(tondu_lopez_per_pa_m2(eps, p[I_AM], p[I_LA], p[I_LB], p[I_LK]), 0.0))
 
 
 @jit
 def muscle_oil_volume_m3(length_m: float, p: FloatArray) -> float:
     """Oil inside one muscle: the braid's volume (b² L − L³)/(4πn²) less the rubber wall."""
-    return float((p[I_B2] * length_m - length_m**3) / p[I_4PIN2] - p[I_VWALL])
+    return float(braid_volume_m3(length_m, p[I_B2], p[I_4PIN2]) - p[I_VWALL])
 
 
 @jit
 def muscle_dvdl_m2(length_m: float, p: FloatArray) -> float:
     """dV/dL = (b² − 3L²)/(4πn²) of the braid (negative: shortening swallows oil)."""
-    return float((p[I_B2] - 3.0 * length_m * length_m) / p[I_4PIN2])
+    return float(braid_dvdl_m2(length_m, p[I_B2], p[I_4PIN2]))
 
 
 @jit
@@ -147,18 +151,6 @@ def contractile_forces_n(theta: float, p_b: float, p_t: float, p: FloatArray) ->
 
 
 @jit
-def passive_force_n(x: float, v: float, p: FloatArray) -> float:
-    """−C(v) v − K(x) x of one muscle, inflation coefficients while it contracts (v > 0)."""
-    if v > 0.0:
-        k = p[I_KI0] + x * (p[I_KI1] + x * p[I_KI2])
-        c = p[I_CI0] + v * (p[I_CI1] + v * p[I_CI2])
-    else:
-        k = p[I_KD0] + x * (p[I_KD1] + x * p[I_KD2])
-        c = p[I_CD0] + v * (p[I_CD1] + v * p[I_CD2])
-    return float(-c * v - k * x)
-
-
-@jit
 def actuator_force_n(p_b: float, p_t: float, v_a: float, p: FloatArray) -> float:
     """Force the rod must push with: the pressure difference on the pistons plus seals."""
     sdot = p[I_RATIO] * v_a
@@ -170,19 +162,15 @@ def actuator_force_n(p_b: float, p_t: float, v_a: float, p: FloatArray) -> float
 def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     """dy/dt of the twin into ``dy`` (pure: depends only on y, u and p)."""
     th, w, xa, va, pb, pt = y[0], y[1], y[2], y[3], y[4], y[5]
-    s_th = math.sin(th)
     c_th = math.cos(th)
     r = p[I_R]
-    xm = r * s_th
+    xm = r * math.sin(th)
     vm = r * c_th * w
     fcb, fct = _contractile_at(xm, pb, pt, p)
-    fb = fcb + passive_force_n(xm, vm, p)
-    ft = fct + passive_force_n(-xm, -vm, p)
-    torque = -p[I_W] * _SQRT_HALF * (s_th + c_th) + (fb - ft) * r * c_th
-    if th > p[I_TMAX]:
-        torque += min(0.0, -p[I_KSTOP] * (th - p[I_TMAX]) - p[I_CSTOP] * w)
-    elif th < p[I_TMIN]:
-        torque += max(0.0, -p[I_KSTOP] * (th - p[I_TMIN]) - p[I_CSTOP] * w)
+    fb = fcb + passive_force_n(xm, vm, p, I_KI0)
+    ft = fct + passive_force_n(-xm, -vm, p, I_KI0)
+    torque = joint.gravity_torque_n_m(th, p[I_W]) + (fb - ft) * r * c_th
+    torque += joint.stop_torque_n_m(th, w, p[I_TMIN], p[I_TMAX], p[I_KSTOP], p[I_CSTOP])
     # actuator: demand as a fraction of full speed, then the motor's speed-force line
     demand = u / p[I_VSUP] if p[I_MODE] == 0.0 else p[I_KPOS] * (u - xa) / p[I_V0]
     v_cmd = actuator_speed_command(demand, actuator_force_n(pb, pt, va, p), p[I_V0], p[I_FDYN])
@@ -313,25 +301,37 @@ def allocate_rod_position_m(
 # -- packing --------------------------------------------------------------------------------
 
 
+def _law_k(params: RigParams) -> float:
+    return params.muscle.geometry.tondu_k if params.twin.muscle_law == "tondu-lopez" else 1.0
+
+
 def mid_force_per_pa_m2(params: RigParams) -> float:
     """Force per pascal of either muscle at the mid angle (ε = mid contraction)."""
-    g, tw = params.muscle.geometry, params.twin
-    a0 = g.braid_angle_rad
-    k = g.tondu_k if tw.muscle_law == "tondu-lopez" else 1.0
-    area = math.pi * g.rest_diameter_m**2 / 4
-    return area * (3 * (1 - k * tw.mid_contraction) ** 2 / math.tan(a0) ** 2 - 1 / math.sin(a0) ** 2)
+    g = params.muscle.geometry
+    consts = law_constants(g.rest_diameter_m, g.braid_angle_rad)
+    return float(tondu_lopez_per_pa_m2(params.twin.mid_contraction, *consts, _law_k(params)))
 
 
-def precharge_pa(params: RigParams) -> tuple[float, float]:
-    """(biceps, triceps) pre-charge: the given ones, or the biceps one that holds the load
-    still at the mid angle with the rod at mid stroke (passive terms vanish there)."""
+def precharge_pa(
+    params: RigParams, *, scale: npt.ArrayLike = 1.0, gravity_torque_n_m: npt.ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """(biceps, triceps) pre-charge: the preset's, or the biceps one that holds the load
+    still at the mid angle with the rod at mid stroke (passive terms vanish there).
+
+    ``scale`` multiplies the preset's pre-charges and ``gravity_torque_n_m`` replaces the
+    load's peak torque W (both may be arrays: the variants of a robustness study); a
+    given ``biceps_pa`` is scaled, never replaced.
+    """
     pc = params.twin.precharge
+    pt = np.asarray(scale, dtype=float) * pc.triceps_pa
     if pc.biceps_pa is not None:
-        return pc.biceps_pa, pc.triceps_pa
-    torque = params.joint.gravity_torque_n_m * _SQRT_HALF
-    return pc.triceps_pa + torque / (
+        pb = np.asarray(scale, dtype=float) * pc.biceps_pa
+        return (pb, pt) if pb.ndim else (float(pb), float(pt))  # type: ignore[return-value]
+    w = params.joint.gravity_torque_n_m if gravity_torque_n_m is None else np.asarray(gravity_torque_n_m)
+    pb = pt - np.asarray(joint.gravity_torque_n_m(0.0, 1.0)) * w / (
         params.joint.muscle_moment_arm_m * mid_force_per_pa_m2(params)
-    ), pc.triceps_pa
+    )
+    return (pb, pt) if np.ndim(pb) else (float(pb), float(pt))  # type: ignore[return-value]
 
 
 def pack_twin(params: RigParams) -> FloatArray:
@@ -339,7 +339,6 @@ def pack_twin(params: RigParams) -> FloatArray:
     _j, m, tw = params.joint, params.muscle, params.twin
     g = m.geometry
     braid = Braid.from_rest(g)
-    a0 = g.braid_angle_rad
     th = thesis.pack(params)
     wall = (
         math.pi
@@ -350,7 +349,8 @@ def pack_twin(params: RigParams) -> FloatArray:
     act, cyl, line = tw.actuator, tw.cylinder, tw.line
     v_cyl_mid = cyl.area_m2 * cyl.stroke_m / 2 + cyl.dead_volume_m3
     l_mid = g.rest_length_m * (1 - tw.mid_contraction)
-    v_muscle_mid = (braid.thread_length_m**2 * l_mid - l_mid**3) / (4 * math.pi * braid.turns**2) - wall
+    b2, four_pi_n2 = braid.volume_constants
+    v_muscle_mid = float(braid_volume_m3(l_mid, b2, four_pi_n2)) - wall
     v_air0 = line.air_fraction * (v_cyl_mid + line.tube_volume_m3 + v_muscle_mid)
     p = np.zeros(N_TWIN_PACKED)
     p[[I_I, I_W, I_R, I_TMIN, I_TMAX, I_KSTOP, I_CSTOP]] = th[
@@ -364,18 +364,12 @@ def pack_twin(params: RigParams) -> FloatArray:
             thesis.I_CSTOP,
         ]
     ]
-    p[I_KI0 : I_KI2 + 1] = m.stiffness_inflation.coefficients()
-    p[I_KD0 : I_KD2 + 1] = m.stiffness_deflation.coefficients()
-    p[I_CI0 : I_CI2 + 1] = m.damping_inflation.coefficients()
-    p[I_CD0 : I_CD2 + 1] = m.damping_deflation.coefficients()
-    p[I_AM] = math.pi * g.rest_diameter_m**2 / 4
-    p[I_LA] = 3 / math.tan(a0) ** 2
-    p[I_LB] = 1 / math.sin(a0) ** 2
-    p[I_LK] = g.tondu_k if tw.muscle_law == "tondu-lopez" else 1.0
+    p[I_KI0 : I_CD2 + 1] = pack_passive(m)
+    p[I_AM], p[I_LA], p[I_LB] = law_constants(g.rest_diameter_m, g.braid_angle_rad)
+    p[I_LK] = _law_k(params)
     p[I_L0] = g.rest_length_m
     p[I_LMID] = l_mid
-    p[I_B2] = braid.thread_length_m**2
-    p[I_4PIN2] = 4 * math.pi * braid.turns**2
+    p[I_B2], p[I_4PIN2] = b2, four_pi_n2
     p[I_VWALL] = wall
     p[I_ACYL] = cyl.area_m2
     p[I_RATIO] = tw.rocker.ratio
@@ -398,7 +392,109 @@ def pack_twin(params: RigParams) -> FloatArray:
     p[I_PATM] = line.atmospheric_pressure_pa
     p[I_PMAX] = tw.max_pressure_pa
     p[I_FSTATIC] = act.static_force_n
+    p[I_DUTY_CYCLE] = act.duty_cycle
+    p[I_DUTY_CAP] = act.duty_budget_s
     pb0, pt0 = precharge_pa(params)
     y0 = np.array([0.0, 0.0, act.stroke_m / 2, 0.0, pb0, pt0])
     p[I_VOIL0B], p[I_VOIL0T] = oil_volumes_at_zero_gauge_m3(y0, p)
     return p
+
+
+# -- parts of the sample-by-sample loop (uniform across plants; see hamlab.sim.fastpath) --
+
+N_STATES = N_TWIN_STATES
+EXTRA_NAMES = (
+    "rod_position_m",
+    "rod_speed_m_per_s",
+    "biceps_pressure_pa",
+    "triceps_pressure_pa",
+    "actuator_force_n",
+    "u_force_n",
+    "duty_budget_s",
+)
+N_EXTRA = 7
+MONITOR_NAMES = (
+    "max_biceps_pressure_pa",
+    "max_triceps_pressure_pa",
+    "min_line_pressure_pa",
+    "max_actuator_force_n",
+    "rod_at_end_of_stroke_samples",
+    "duty_budget_s",
+    "duty_budget_min_s",
+    "over_pressure_samples",
+    "holding_force_exceeded_samples",
+    "max_abs_u_force_n",
+)
+(
+    MON_MAX_PB,
+    MON_MAX_PT,
+    MON_MIN_P,
+    MON_MAX_F_ACT,
+    MON_ROD_LIMIT,
+    MON_DUTY,
+    MON_DUTY_MIN,
+    MON_OVER_PRESSURE,
+    MON_OVER_HOLDING,
+    MON_MAX_ABS_U_FORCE,
+) = range(10)
+N_MONITORS = 10
+
+
+def monitors_init(p: FloatArray) -> FloatArray:
+    """The monitor statistics at the start of a run: extremes empty, duty budget full."""
+    mon = np.zeros(N_MONITORS)
+    mon[MON_MIN_P] = np.inf
+    mon[MON_DUTY] = p[I_DUTY_CAP]
+    mon[MON_DUTY_MIN] = p[I_DUTY_CAP]
+    return mon
+
+
+@jit
+def loop_substep(y: FloatArray, u: float, h: float, p: FloatArray, ws: FloatArray) -> None:
+    """One RK4 step of length h under the held command, in place on y."""
+    twin_rk4_step(y, u, h, p, ws)
+
+
+@jit
+def loop_observe(y: FloatArray, p: FloatArray, truth: FloatArray) -> None:
+    """The twin's true signals in the loop's layout: angle, rate, rod, both pressures."""
+    truth[0] = y[0]
+    truth[1] = y[1]
+    truth[2] = y[2]
+    truth[3] = y[4]
+    truth[4] = y[5]
+
+
+@jit
+def loop_sample(y: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: FloatArray) -> float:
+    """The chain's monitors at a sample (true values), its recorded signals into ``extra``;
+    returns 1.0 while the joint is past an end stop."""
+    fcb, fct = contractile_forces_n(y[0], y[4], y[5], p)
+    f_act = actuator_force_n(y[4], y[5], y[3], p)
+    extra[0] = y[2]
+    extra[1] = y[3]
+    extra[2] = y[4]
+    extra[3] = y[5]
+    extra[4] = f_act
+    extra[5] = fct - fcb
+    extra[6] = mon[MON_DUTY]
+    mon[MON_MAX_PB] = max(mon[MON_MAX_PB], y[4])
+    mon[MON_MAX_PT] = max(mon[MON_MAX_PT], y[5])
+    mon[MON_MIN_P] = min(mon[MON_MIN_P], min(y[4], y[5]))
+    mon[MON_MAX_F_ACT] = max(mon[MON_MAX_F_ACT], abs(f_act))
+    mon[MON_MAX_ABS_U_FORCE] = max(mon[MON_MAX_ABS_U_FORCE], abs(fct - fcb))
+    if y[2] >= p[I_STROKE] or y[2] <= 0.0:
+        mon[MON_ROD_LIMIT] += 1.0
+    if max(y[4], y[5]) > p[I_PMAX]:
+        mon[MON_OVER_PRESSURE] += 1.0
+    if abs(f_act) > p[I_FSTATIC]:
+        mon[MON_OVER_HOLDING] += 1.0
+    return 1.0 if (y[0] > p[I_TMAX] or y[0] < p[I_TMIN]) else 0.0
+
+
+@jit
+def loop_hold(y: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
+    """After a hold interval: the motor's thermal budget (running while the rod moves)."""
+    running = abs(y[3]) > 0.01 * p[I_V0]
+    mon[MON_DUTY] = duty_budget_update(mon[MON_DUTY], running, ts, p[I_DUTY_CYCLE], p[I_DUTY_CAP])
+    mon[MON_DUTY_MIN] = min(mon[MON_DUTY_MIN], mon[MON_DUTY])

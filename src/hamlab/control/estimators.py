@@ -1,0 +1,98 @@
+"""Estimators: what turns sensor readings into the controller's measurement.
+
+The rig has no tachometer, so the angular velocity is estimated. An estimator is a part
+of the loop on the controller's side, replaceable (by an observer, say), and runs the
+same in the compiled fast path and the plain loop: :func:`estimate` is its numba core.
+
+* :class:`FilteredDifference`: the backward difference of successive angle readings
+  through a first-order low-pass at ``cutoff_hz``, discretised exactly over the actual
+  interval dt: α = 1 − exp(−2π f_c dt), v_k = v_{k−1} + α ((y_k − y_{k−1})/dt − v_{k−1}).
+* :class:`IdealVelocity`: passes a measured velocity through (a tachometer; in
+  simulation the plant's true rate, an ideal observer for analysis). Where the reading
+  has no velocity it is NaN, which the interlocks trip on.
+
+Every other signal (angle, rod position, pressures) passes through unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hamlab._jit import jit
+from hamlab.control.signals import M_OMEGA, M_THETA, N_SIGNALS, FloatArray
+from hamlab.errors import ConfigError
+from hamlab.params.models import SensorParams
+
+E_IDEAL, E_DIFFERENCE = 0, 1
+Q_KIND, Q_OMEGA_C = range(2)
+ST_PREV, ST_VEL, ST_INIT = range(3)
+
+
+@jit
+def estimate(q: FloatArray, st: FloatArray, reading: FloatArray, dt: float, out: FloatArray) -> None:
+    """The measurement from a reading into ``out``; updates the estimator state ``st``."""
+    for i in range(N_SIGNALS):
+        out[i] = reading[i]
+    kind = q[Q_KIND]
+    if kind == E_DIFFERENCE:
+        y = reading[M_THETA]
+        if st[ST_INIT] == 0.0:
+            st[ST_PREV] = y
+            st[ST_VEL] = 0.0
+            st[ST_INIT] = 1.0
+        alpha = 1.0 - math.exp(-q[Q_OMEGA_C] * dt)
+        st[ST_VEL] += alpha * ((y - st[ST_PREV]) / dt - st[ST_VEL])
+        st[ST_PREV] = y
+        out[M_OMEGA] = st[ST_VEL]
+    elif kind != E_IDEAL:
+        out[M_OMEGA] = np.nan
+
+
+class Estimator:
+    """Base of the estimators: packed settings ``q``, state, reset/estimate lifecycle."""
+
+    name = "estimator"
+
+    def __init__(self, q: FloatArray) -> None:
+        self.q = np.ascontiguousarray(q, dtype=np.float64)
+        self.state = np.zeros(3)
+        self._out = np.zeros(N_SIGNALS)
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+
+    def estimate(self, reading: FloatArray, dt_s: float) -> FloatArray:
+        """The controller's measurement vector for this reading (a new array)."""
+        out = np.empty(N_SIGNALS)
+        estimate(self.q, self.state, np.asarray(reading, dtype=np.float64), float(dt_s), out)
+        return out
+
+
+class FilteredDifference(Estimator):
+    """Velocity from the filtered backward difference of the angle (see module doc)."""
+
+    name = "filtered-difference"
+
+    def __init__(self, cutoff_hz: float) -> None:
+        if not (isinstance(cutoff_hz, float | int) and math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise ConfigError(f"velocity cutoff_hz = {cutoff_hz!r} is invalid: expected a number > 0")
+        self.cutoff_hz = float(cutoff_hz)
+        super().__init__(np.array([E_DIFFERENCE, 2.0 * math.pi * self.cutoff_hz]))
+
+
+class IdealVelocity(Estimator):
+    """Pass a measured velocity through (see module doc)."""
+
+    name = "ideal"
+
+    def __init__(self) -> None:
+        super().__init__(np.array([E_IDEAL, 0.0]))
+
+
+def estimator_for(sensor: SensorParams) -> Estimator:
+    """The estimator a preset's ``[sensor]`` asks for (``velocity = "difference"|"true"``)."""
+    if sensor.velocity == "difference":
+        return FilteredDifference(sensor.velocity_cutoff_hz)
+    return IdealVelocity()

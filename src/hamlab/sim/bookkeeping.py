@@ -1,0 +1,113 @@
+"""What every loop records per sample and the statistics it keeps (one layout for all).
+
+The recorded row: the true angle and rate, the measured angle, rate and rod position, the
+controller's command and the command written, end-stop contact, whether the interlocks
+have tripped, then the plant's extra signals and the controller's diagnostics. Tracking
+statistics (errors are reference − true angle) are kept on the fly so a batch never
+stores trajectories.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab._jit import jit
+from hamlab.control.signals import M_OMEGA, M_ROD, M_THETA
+
+FloatArray = npt.NDArray[np.float64]
+
+(C_THETA, C_OMEGA, C_THETA_MEAS, C_OMEGA_MEAS, C_ROD_MEAS, C_U_CMD, C_U_APP, C_CONTACT, C_TRIPPED) = range(9)
+N_BASE_COLS = 9
+N_DIAG = 2  # diagnostic columns reserved for the controller (NaN where unused)
+
+(
+    S_MAX_ERR,
+    S_SUM_SQ,
+    S_COUNT,
+    S_CONTACT_SAMPLES,
+    S_MAX_ABS_U,
+    S_EFFORT,
+    S_DIVERGED,
+    S_REF_MIN,
+    S_REF_MAX,
+    S_FINAL_THETA,
+) = range(10)
+N_STATS = 10
+
+
+def n_columns(n_extra: int) -> int:
+    return N_BASE_COLS + n_extra + N_DIAG
+
+
+def new_stats() -> FloatArray:
+    stats = np.zeros(N_STATS)
+    stats[S_REF_MIN] = np.inf
+    stats[S_REF_MAX] = -np.inf
+    return stats
+
+
+@jit
+def track_sample(
+    stats: FloatArray,
+    k: int,
+    n: int,
+    i_start: int,
+    r: float,
+    theta: float,
+    ua: float,
+    ts: float,
+    contact: float,
+) -> None:
+    """Tracking statistics at sample k of n (the last sample holds no command)."""
+    stats[S_REF_MIN] = min(stats[S_REF_MIN], r)
+    stats[S_REF_MAX] = max(stats[S_REF_MAX], r)
+    if k >= i_start:
+        e = abs(r - theta)
+        stats[S_MAX_ERR] = max(stats[S_MAX_ERR], e)
+        stats[S_SUM_SQ] += e * e
+        stats[S_COUNT] += 1.0
+    stats[S_CONTACT_SAMPLES] += contact
+    if k < n:
+        stats[S_MAX_ABS_U] = max(stats[S_MAX_ABS_U], abs(ua))
+        stats[S_EFFORT] += abs(ua) * ts
+
+
+@jit
+def record_row(
+    row: FloatArray,
+    x: FloatArray,
+    meas: FloatArray,
+    u: float,
+    ua: float,
+    contact: float,
+    tripped: float,
+    extra: FloatArray,
+    cst: FloatArray,
+    diag: npt.NDArray[np.int64],
+) -> None:
+    """One recorded row (see the module doc for the columns)."""
+    row[C_THETA] = x[0]
+    row[C_OMEGA] = x[1]
+    row[C_THETA_MEAS] = meas[M_THETA]
+    row[C_OMEGA_MEAS] = meas[M_OMEGA]
+    row[C_ROD_MEAS] = meas[M_ROD]
+    row[C_U_CMD] = u
+    row[C_U_APP] = ua
+    row[C_CONTACT] = contact
+    row[C_TRIPPED] = tripped
+    ne = extra.shape[0]
+    for i in range(ne):
+        row[N_BASE_COLS + i] = extra[i]
+    for j in range(N_DIAG):
+        row[N_BASE_COLS + ne + j] = cst[diag[j]] if j < diag.shape[0] else np.nan
+
+
+@jit
+def all_finite(x: FloatArray) -> bool:
+    for i in range(x.shape[0]):  # noqa: SIM110 (numba compiles the loop, not a generator)
+        if not math.isfinite(x[i]):
+            return False
+    return True
