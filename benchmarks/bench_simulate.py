@@ -37,12 +37,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from hamlab.sim.reference_loop import simulate_python
 
 from hamlab import load_preset
 from hamlab.control import Backstepping, backstepping_law, make_controller
-from hamlab.plant import ThesisPlant, TwinPlant, thesis
+from hamlab.plant import ThesisPlant, TwinPlant
+from hamlab.plant import thesis_dynamics as thesis
 from hamlab.sim import Sine, simulate, simulate_batch, thesis_variants
-from hamlab.sim.reference_loop import simulate_python
 
 DURATION_S = 20.0
 SINE = Sine(0.1, np.deg2rad(20.0))

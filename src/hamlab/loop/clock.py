@@ -2,8 +2,9 @@
 
 A clock is an iterator of sample times (s), or of (time, interval) pairs.
 :class:`VirtualClock` is simulation's: the plant advances (``advance(dt)`` on the
-simulated I/O) exactly between two samples, so time passing is the plant moving. It can jitter the intervals (uniform in
-[1 − jitter, 1 + jitter] T, seeded) to test what a rig's clock does to a controller.
+simulated I/O) exactly between two samples, so time passing is the plant moving. It
+can jitter the intervals (uniform in [1 − jitter, 1 + jitter] T, seeded) to test what a
+rig's clock does to a controller.
 """
 
 from __future__ import annotations
