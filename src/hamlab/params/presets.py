@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -10,9 +9,10 @@ from typing import Any
 from pydantic import ValidationError
 
 from hamlab.errors import ConfigError
-from hamlab.params.models import RigParams, validation_error_to_config_error
+from hamlab.params.base import config_error, existing_file, is_file, parse_toml, read_toml_file, short
+from hamlab.params.models import RigParams
 
-__all__ = ["available_presets", "load_preset", "merge_overrides"]
+__all__ = ["available_presets", "load_preset", "merge_overrides", "resolve_preset"]
 
 
 def available_presets() -> list[str]:
@@ -21,14 +21,37 @@ def available_presets() -> list[str]:
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
+def _not_found(name: str) -> ConfigError:
+    return ConfigError(
+        f"preset {short(name)} is not a built-in preset (available: "
+        f"{', '.join(available_presets())}) nor an existing .toml file"
+    )
+
+
 def _builtin_dict(name: str) -> dict[str, Any]:
     if name not in available_presets():
-        raise ConfigError(
-            f"preset {name!r} is not a built-in preset (available: "
-            f"{', '.join(available_presets())}) nor an existing .toml file"
-        )
-    text = (resources.files("hamlab.params") / "presets" / f"{name}.toml").read_text("utf-8")
-    return tomllib.loads(text)
+        raise _not_found(name)
+    raw = (resources.files("hamlab.params") / "presets" / f"{name}.toml").read_bytes()
+    return parse_toml(raw, f"preset {name!r}")
+
+
+def resolve_preset(name_or_path: str | Path) -> str | Path:
+    """The built-in name, or the path of the file, that ``name_or_path`` means.
+
+    A name ending in ``.toml`` (or a :class:`~pathlib.Path`) is a file; otherwise a built-in
+    name wins over a file of that name. Raises :class:`ConfigError` when it is neither
+    (a usage error: the CLI exits 2).
+    """
+    text = str(name_or_path)
+    if isinstance(name_or_path, Path) or text.endswith(".toml"):
+        path = Path(text)
+        existing_file(path, "preset")
+        return path
+    if text in available_presets():
+        return text
+    if is_file(Path(text)):
+        return Path(text)
+    raise _not_found(text)
 
 
 def merge_overrides(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -46,7 +69,9 @@ def load_preset(name_or_path: str | Path = "thesis", **overrides: Any) -> RigPar
     """Load a built-in preset by name, or a user TOML file laid over a built-in one.
 
     A user file may hold any subset of the fields; it extends ``thesis`` unless it sets
-    ``extends = "<name>"``. Keyword ``overrides`` are merged last (tables as dicts).
+    ``extends = "<name>"``. Its name is the file's stem unless it sets ``name`` to one that
+    is not a built-in preset's. Keyword ``overrides`` are merged last (tables as dicts).
+    Files go through the checks of :func:`hamlab.params.base.read_toml_file`.
 
     Raises
     ------
@@ -61,29 +86,30 @@ def load_preset(name_or_path: str | Path = "thesis", **overrides: Any) -> RigPar
     >>> load_preset("thesis", joint={"load_mass_kg": 2.0}).joint.load_mass_kg
     2.0
     """
-    text_name = str(name_or_path)
-    path = Path(text_name)
-    if text_name.endswith(".toml") or path.is_file():
-        if not path.is_file():
-            raise ConfigError(f"preset file {text_name!r} does not exist")
-        try:
-            user = tomllib.loads(path.read_text("utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{text_name}: not valid TOML: {exc}") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{text_name}: not a UTF-8 text file") from None
+    where = resolve_preset(name_or_path)
+    if isinstance(where, Path):
+        source = str(where) if len(str(where)) <= 80 else short(str(where))
+        user = read_toml_file(where, "preset")
         base_name = user.pop("extends", "thesis")
         if not isinstance(base_name, str):
-            raise ConfigError(f"{text_name}: field 'extends' = {base_name!r} must be a preset name (string)")
+            raise ConfigError(
+                f"{source}: field 'extends' = {short(base_name)} must be a preset name (string)"
+            )
+        if base_name not in available_presets():
+            raise ConfigError(
+                f"{source}: field 'extends' = {short(base_name)} is not a built-in preset "
+                f"(available: {', '.join(available_presets())})"
+            )
         data = merge_overrides(_builtin_dict(base_name), user)
-        if "name" not in user:
-            data["name"] = path.stem
-        source = text_name
+        # A user file is never the built-in it copies: `hamlab presets thesis > my-rig.toml`
+        # must load as "my-rig", so a name that is a built-in's (or none) becomes the stem.
+        if user.get("name") is None or (user["name"] in available_presets() and user["name"] != where.stem):
+            data["name"] = where.stem
     else:
-        data = _builtin_dict(text_name)
-        source = f"preset {text_name!r}"
+        data = _builtin_dict(where)
+        source = f"preset {where!r}"
     data = merge_overrides(data, overrides)
     try:
         return RigParams.model_validate(data)
     except ValidationError as exc:
-        raise validation_error_to_config_error(exc, source) from None
+        raise config_error(exc, source) from None
