@@ -191,7 +191,7 @@ def test_cli_compare_and_robustness(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["robustness", "--controller", "pid", "-n", "20", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["n_variants"] == 20 and 0.0 <= data["fraction_within_tolerance"] <= 1.0
-    assert main(["compare", "--controllers", "lqr"]) == 1
+    assert main(["compare", "--controllers", "lqr"]) == 2  # a usage error
     assert "expected names from" in capsys.readouterr().err
 
 

@@ -1,16 +1,30 @@
 """The ``hamlab`` command group and its entry point.
 
 Every user error (bad flag, bad preset field, bad data file) ends as one line on stderr,
-``hamlab: error: ...``, and a non-zero exit: 2 for usage errors, 1 for the rest.
+``hamlab: error: ...``, and a non-zero exit: 2 for usage errors (a flag, an argument, a
+preset or protocol name that does not exist), 1 for the rest (a bad file's content, a run
+that fails, a file that cannot be written). ``hamlab`` or a group without a subcommand
+prints its help and exits 0. Warnings are one line each (``hamlab: warning: ...``); numpy's
+``RuntimeWarning`` (overflow in a diverged run and the like) never reaches the user, the
+metrics say it (null or inf). Set ``HAMLAB_TRACEBACK=1`` to see the traceback of an
+internal error instead of its one line.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import warnings
+from typing import Any, TextIO
 
 import click
 
 from hamlab.errors import HamlabError
+
+#: Longest message printed; a longer one is cut (a value pasted into a flag, a huge path).
+MAX_MESSAGE_CHARS = 2000
+# click >= 8.2 raises this for a group called without a subcommand (8.1 exits 0 itself).
+_NO_ARGS_IS_HELP: Any = getattr(click.exceptions, "NoArgsIsHelpError", ())
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -22,8 +36,41 @@ def cli() -> None:
     """
 
 
+def one_line(message: object) -> str:
+    """``message`` as one line: its lines joined by '; ', trailing newlines gone, length capped.
+
+    >>> one_line("Error tokenizing data. C error: Expected 2 fields in line 3, saw 3\\n\\n")
+    'Error tokenizing data. C error: Expected 2 fields in line 3, saw 3'
+    """
+    parts = [p.strip() for p in str(message).strip().splitlines() if p.strip()]
+    line = "; ".join(parts) or "(no message)"
+    return line if len(line) <= MAX_MESSAGE_CHARS else line[: MAX_MESSAGE_CHARS - 1] + "…"
+
+
+def _error(message: object) -> None:
+    click.echo(f"hamlab: error: {one_line(message)}", err=True)
+
+
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
+    click.echo(f"hamlab: warning: {one_line(message)}", err=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the CLI, turning every user error into one line on stderr."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.showwarning = _show_warning
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         cli.main(args=argv, prog_name="hamlab", standalone_mode=False)
     except click.exceptions.Exit as exc:
@@ -31,14 +78,29 @@ def main(argv: list[str] | None = None) -> int:
     except click.exceptions.Abort:
         click.echo("hamlab: aborted", err=True)
         return 130
+    except _NO_ARGS_IS_HELP as exc:
+        click.echo(exc.ctx.get_help())
+        return 0
     except click.ClickException as exc:
-        click.echo(f"hamlab: error: {exc.format_message()}", err=True)
+        _error(exc.format_message())
         return exc.exit_code
     except HamlabError as exc:
-        click.echo(f"hamlab: error: {exc}", err=True)
+        _error(exc)
         return 1
     except BrokenPipeError:  # pragma: no cover - e.g. piping into `head`
         return 0
+    except OSError as exc:  # a file that cannot be written: the disk, permissions
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        _error(f"{where}{exc.strerror or exc}")
+        return 1
+    except Exception as exc:
+        if os.environ.get("HAMLAB_TRACEBACK"):
+            raise
+        _error(
+            f"internal error {type(exc).__name__}: {exc} "
+            "(please report it; HAMLAB_TRACEBACK=1 shows the traceback)"
+        )
+        return 1
     return 0
 
 

@@ -1,21 +1,138 @@
-"""CLI commands for experiments: protocols, runs, comparisons, robustness, the thesis report."""
+"""CLI commands for experiments: protocols, runs, comparisons, robustness, the thesis report.
+
+Usage errors found after parsing (a preset or protocol that does not exist, an ``--out``
+that cannot be a directory, a controller named twice) are reported like click's own, as
+``Invalid value for '--flag': ...``, exit 2. Every command says what it wrote.
+"""
 
 from __future__ import annotations
 
-import json
+import math
+import os
+import stat
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import click
 
-from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PLANT_CHOICE, PRESET_OPTION, dump_json
+from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PLANT_CHOICE, dump_json
 from hamlab.control.registry import CONTROLLER_NAMES
+from hamlab.errors import ConfigError, DataError
+from hamlab.params.base import SEED_MAX, short
 
 _PLANT = click.option("--plant", type=PLANT_CHOICE, default="twin", show_default=True)
-_PRESET = PRESET_OPTION
 _JSON = JSON_OPTION
 _CONTROLLERS = CONTROLLER_NAMES
 _dump = dump_json
+
+
+def _preset_exists(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    from hamlab.params.presets import resolve_preset
+
+    try:
+        resolve_preset(value)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+def _protocol_exists(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    from hamlab.experiments.protocols import resolve_protocol
+
+    try:
+        resolve_protocol(value)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+def directory_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be (made into) a writable directory, or None if it can."""
+    p = path
+    while True:
+        try:
+            st = os.stat(p)
+        except (FileNotFoundError, NotADirectoryError):
+            if p.parent == p:
+                return None
+            p = p.parent
+            continue
+        except OSError as exc:
+            return f"cannot be a directory: {exc.strerror or exc}"
+        except ValueError as exc:  # a NUL byte
+            return f"cannot be a directory: {exc}"
+        if not stat.S_ISDIR(st.st_mode):
+            return "is not a directory" if p == path else f"cannot be a directory: {short(str(p))} is a file"
+        if not os.access(p, os.W_OK | os.X_OK):
+            return f"cannot be written: {short(str(p))} is not writable"
+        return None
+
+
+def _usable_directory(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+    if value is not None and (problem := directory_problem(value)) is not None:
+        raise click.BadParameter(f"{short(str(value))} {problem}", ctx=ctx, param=param)
+    return value
+
+
+def _controller_list(ctx: click.Context, param: click.Parameter, value: str) -> list[str]:
+    names = [c.strip() for c in value.split(",") if c.strip()]
+    bad = [c for c in names if c not in _CONTROLLERS]
+    if bad or not names:
+        raise click.BadParameter(
+            f"{short(value)}: expected comma-separated names from {', '.join(_CONTROLLERS)}",
+            ctx=ctx,
+            param=param,
+        )
+    twice = sorted({c for c in names if names.count(c) > 1})
+    if twice:
+        raise click.BadParameter(
+            f"{short(value)}: {', '.join(twice)} given more than once; name each controller once",
+            ctx=ctx,
+            param=param,
+        )
+    return names
+
+
+_PRESET = click.option(
+    "--preset",
+    default="thesis",
+    show_default=True,
+    metavar="NAME|FILE.toml",
+    callback=_preset_exists,
+    help="Built-in preset name, or a TOML file overriding any of its fields.",
+)
+_SEED = click.option(
+    "--seed",
+    type=click.IntRange(0, SEED_MAX),
+    default=0,
+    show_default=True,
+    help=f"Seed of every random draw: an integer in [0, {SEED_MAX}].",
+)
+_PROTOCOL = click.option(
+    "--protocol",
+    default="sine-0.1hz",
+    show_default=True,
+    metavar="PROTOCOL|FILE.toml",
+    callback=_protocol_exists,
+)
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _out(**kwargs: Any) -> Callable[[_F], _F]:
+    return click.option(
+        "--out",
+        type=click.Path(file_okay=False, path_type=Path),
+        metavar="DIR",
+        callback=_usable_directory,
+        **kwargs,
+    )
+
+
+def _deg(x: object) -> str:
+    return f"{x:.3f}°" if isinstance(x, float | int) and math.isfinite(x) else "n/a (diverged)"
 
 
 @click.command()
@@ -28,99 +145,91 @@ def protocols() -> None:
 
 
 @click.command()
-@click.argument("protocol", metavar="PROTOCOL|FILE.toml")
+@click.argument("protocol", metavar="PROTOCOL|FILE.toml", callback=_protocol_exists)
 @click.option("--controller", type=CONTROLLER_CHOICE, default="backstepping", show_default=True)
 @_PLANT
 @_PRESET
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
+@_SEED
+@_out(
     default=Path("runs"),
     show_default=True,
-    metavar="DIR",
-    help="Each run is saved to DIR/<run>__<controller>__<plant>/.",
+    help="Each run is saved to DIR/<run>__<controller>__<plant>/ (a different run already "
+    "there is kept: the new one gets a __2, __3 suffix).",
 )
 @_JSON
 def run(protocol: str, controller: str, plant: str, preset: str, seed: int, out: Path, as_json: bool) -> None:
-    """Run a protocol and save every run (signals, metrics, exact configuration)."""
+    """Run a protocol and save every run (signals, metrics, exact configuration, a figure)."""
     from hamlab.experiments.runs import run_protocol
     from hamlab.params import load_preset
 
     recs = run_protocol(protocol, controller, plant, rig=load_preset(preset), seed=seed, out=out)
-    data = [{"run": r.label, "directory": str(r.directory), **r.metrics} for r in recs]
+    data = []
+    for r in recs:
+        assert r.directory is not None  # saved, since out is given
+        png = r.directory / "track.png"
+        r.result.plot(png, title=f"{r.label}: {controller} on the {plant} plant")
+        files = [str(r.directory / f) for f in ("signals.csv", "metrics.json", "config.json", "track.png")]
+        data.append(
+            {"run": r.label, "directory": str(r.directory), "png": str(png), "files": files, **r.metrics}
+        )
     if as_json:
         click.echo(_dump({"runs": data}))
         return
     for d in data:
-        click.echo(
-            f"{d['run']}: max {d['max_error_deg']:.3f}°, RMS {d['rms_error_deg']:.3f}° -> {d['directory']}"
-        )
+        click.echo(f"{d['run']}: max {_deg(d['max_error_deg'])}, RMS {_deg(d['rms_error_deg'])}")
+        click.echo(f"  wrote {', '.join(d['files'])}")
 
 
 @click.command()
-@click.argument("directory", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("directory", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @_JSON
 def rerun(directory: Path, as_json: bool) -> None:
-    """Repeat a saved run from its directory and check it gives the same metrics."""
-    from hamlab.errors import DataError
-    from hamlab.experiments.runs import rerun as do_rerun
+    """Repeat a saved run from its directory and check it gives the recorded metrics.
 
-    rec = do_rerun(directory)
-    saved_path = directory / "metrics.json"
-    try:
-        saved = json.loads(saved_path.read_text("utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DataError(f"{saved_path}: cannot read the saved metrics ({exc})") from None
-    same = all(
-        saved.get(k) == rec.metrics.get(k)
-        or (isinstance(saved.get(k), float) and abs(saved[k] - rec.metrics[k]) < 1e-9)
-        for k in ("max_error_deg", "rms_error_deg")
-    )
-    data = {"run": rec.label, "identical": same, **rec.metrics}
+    Exits 1 (after printing the new result) when any metric differs from metrics.json.
+    """
+    from hamlab.experiments.runs import check_rerun
+
+    rec, diffs = check_rerun(directory)
+    data = {"run": rec.label, "identical": not diffs, "differences": diffs, **rec.metrics}
     if as_json:
         click.echo(_dump(data))
     else:
-        click.echo(
-            f"{rec.label}: max {rec.metrics['max_error_deg']:.4f}° ({'identical' if same else 'DIFFERENT'})"
+        verdict = "identical" if not diffs else "DIFFERENT"
+        click.echo(f"{rec.label}: max {_deg(rec.metrics['max_error_deg'])} ({verdict})")
+    if diffs:
+        more = f" and {len(diffs) - 3} more" if len(diffs) > 3 else ""
+        raise DataError(
+            f"{short(str(directory))}: the rerun differs from the recorded run: {'; '.join(diffs[:3])}{more}"
         )
 
 
 @click.command()
-@click.option("--protocol", default="sine-0.1hz", show_default=True, metavar="PROTOCOL|FILE.toml")
+@_PROTOCOL
 @click.option(
     "--controllers",
     default="backstepping,pid",
     show_default=True,
     metavar="A,B,...",
-    help=f"Comma-separated, from {', '.join(_CONTROLLERS)}.",
+    callback=_controller_list,
+    help=f"Comma-separated, each once, from {', '.join(_CONTROLLERS)}.",
 )
 @_PLANT
 @_PRESET
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    metavar="DIR",
-    help="Write compare.md, compare.png, compare.json and the runs here.",
-)
+@_out(default=None, help="Write compare.md, compare.png, compare.json and the runs here.")
 @_JSON
 def compare(
-    protocol: str, controllers: str, plant: str, preset: str, out: Path | None, as_json: bool
+    protocol: str, controllers: list[str], plant: str, preset: str, out: Path | None, as_json: bool
 ) -> None:
     """Several controllers on one protocol and plant: one table, one overlaid plot."""
-    from hamlab.errors import ConfigError
     from hamlab.experiments.compare import compare_controllers, markdown_table, overlay_plot, table_rows
     from hamlab.params import load_preset
 
-    names = [c.strip() for c in controllers.split(",") if c.strip()]
-    bad = [c for c in names if c not in _CONTROLLERS]
-    if bad or not names:
-        raise ConfigError(f"--controllers {controllers!r}: expected names from {', '.join(_CONTROLLERS)}")
-    recs = compare_controllers(protocol, names, plant, rig=load_preset(preset), out=out)
+    recs = compare_controllers(protocol, controllers, plant, rig=load_preset(preset), out=out)
     rows = table_rows(recs)
     table = markdown_table(recs)
     data: dict[str, Any] = {"protocol": protocol, "plant": plant, "rows": rows}
+    wrote: list[str] = []
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         labels = sorted({r.label for r in recs})
@@ -129,20 +238,24 @@ def compare(
             png = out / (f"compare_{label}.png" if len(labels) > 1 else "compare.png")
             overlay_plot([r for r in recs if r.label == label], path=png)
             pngs.append(str(png))
+        data["png"] = pngs
+        data["runs"] = [str(r.directory) for r in recs]
         (out / "compare.md").write_text(table + "\n", "utf-8")
         (out / "compare.json").write_text(_dump(data) + "\n", "utf-8")
-        data["png"] = pngs
+        wrote = [str(out / "compare.md"), str(out / "compare.json"), *pngs, *data["runs"]]
     if as_json:
         click.echo(_dump(data))
     else:
         click.echo(table)
+        if wrote:
+            click.echo(f"wrote {', '.join(wrote)}")
 
 
 @click.command("robustness")
 @click.option("--controller", type=CONTROLLER_CHOICE, default="backstepping", show_default=True)
 @_PLANT
 @_PRESET
-@click.option("--protocol", default="sine-0.1hz", show_default=True, metavar="PROTOCOL|FILE.toml")
+@_PROTOCOL
 @click.option("-n", "--variants", type=click.IntRange(min=1, max=1_000_000), default=1000, show_default=True)
 @click.option(
     "--spread",
@@ -159,8 +272,8 @@ def compare(
     show_default=True,
     metavar="DEG",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None, metavar="DIR")
+@_SEED
+@_out(default=None, help="Write robustness.png, variants.csv and robustness.json here.")
 @_JSON
 def robustness_cmd(
     controller: str,
@@ -179,6 +292,9 @@ def robustness_cmd(
     from hamlab.experiments.robustness import robustness
     from hamlab.params import load_preset
 
+    for name, value in (("--noise-max", noise_max), ("--tolerance", tolerance)):
+        if not math.isfinite(value):
+            raise click.BadParameter(f"{value!r} is not a finite number", param_hint=f"'{name}'")
     res = robustness(
         load_preset(preset),
         controller,
@@ -196,19 +312,25 @@ def robustness_cmd(
         out.mkdir(parents=True, exist_ok=True)
         res.histogram(path=out / "robustness.png")
         res.batch.to_pandas().to_csv(out / "variants.csv", index=False)
-        (out / "robustness.json").write_text(_dump(data) + "\n", "utf-8")
         data["png"] = str(out / "robustness.png")
         data["variants_csv"] = str(out / "variants.csv")
+        data["json"] = str(out / "robustness.json")
+        (out / "robustness.json").write_text(_dump(data) + "\n", "utf-8")
     if as_json:
         click.echo(_dump(data))
         return
     q = data["max_error_deg_quantiles"]
     click.echo(f"{controller} on {data['n_variants']} {plant} variants ({data['protocol']}):")
-    click.echo("  max error quantiles 5/25/50/75/95 %: " + ", ".join(f"{q[k]:.3g}°" for k in q))
+    click.echo(
+        "  max error quantiles 5/25/50/75/95 %: "
+        + ", ".join("n/a" if q[k] is None else f"{q[k]:.3g}°" for k in q)
+    )
     click.echo(
         f"  within {tolerance:g}°: {100 * data['fraction_within_tolerance']:.1f} %; "
         f"diverged: {data['diverged']}"
     )
+    if out is not None:
+        click.echo(f"  wrote {data['png']}, {data['variants_csv']}, {data['json']}")
 
 
 @click.group()
@@ -217,7 +339,7 @@ def reproduce() -> None:
 
 
 @reproduce.command("thesis")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, metavar="DIR")
+@_out(required=True)
 @_PRESET
 @click.option(
     "-n",
@@ -239,7 +361,7 @@ def reproduce_thesis_cmd(out: Path, preset: str, variants: int, as_json: bool) -
     if as_json:
         click.echo(_dump({"report": str(out / "report.md"), "summary": str(out / "summary.json"), **summary}))
     else:
-        click.echo(f"wrote {out / 'report.md'} and {out / 'summary.json'}")
+        click.echo(f"wrote {out / 'report.md'} and {out / 'summary.json'} (figures and runs beside them)")
         for fig in ("fig5_6", "fig5_7"):
             pair = summary[fig]["max_error_deg"]
             click.echo(f"  {fig}: max error thesis {pair['thesis']:.2f}°, hamlab twin {pair['hamlab']:.2f}°")

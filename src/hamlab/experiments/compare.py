@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hamlab.errors import ConfigError
 from hamlab.experiments.protocols import Protocol, load_protocol
 from hamlab.experiments.runs import RunRecord, run_protocol
 from hamlab.params.models import RigParams
@@ -36,6 +37,12 @@ def compare_controllers(
     seed: int = 0,
     out: Path | None = None,
 ) -> list[RunRecord]:
+    """Run ``protocol`` with each controller (each named once) on ``plant``; save to ``out``/runs."""
+    if not controllers:
+        raise ConfigError("controllers: expected at least one controller name")
+    twice = sorted({c for c in controllers if controllers.count(c) > 1})
+    if twice:
+        raise ConfigError(f"controllers: {', '.join(twice)} given more than once; name each controller once")
     proto = load_protocol(protocol) if isinstance(protocol, str | Path) else protocol
     records: list[RunRecord] = []
     for c in controllers:

@@ -149,7 +149,7 @@ class Protocol(_Params):
     def _not_absurd(cls, value: float) -> float:
         if value > MAX_DURATION_S:
             raise ValueError(
-                f"at most {MAX_DURATION_S:g} s per run ({MAX_SAMPLES:.0e} samples at a 1 ms sample period)"
+                f"at most {MAX_DURATION_S:g} s per run ({MAX_SAMPLES:,} samples at a 1 ms sample period)"
             )
         return value
 

@@ -128,7 +128,7 @@ def run_protocol(
     if samples > MAX_SAMPLES:
         raise ConfigError(
             f"protocol {proto.name!r}: duration_s = {proto.duration_s:g} s is {samples:.3g} samples at the "
-            f"controller's {ts:g} s sample period; at most {MAX_SAMPLES:.0e} samples per run"
+            f"controller's {ts:g} s sample period; at most {MAX_SAMPLES:,} samples per run"
         )
     f_max = proto.max_frequency_hz()
     if f_max >= 0.5 / ts:

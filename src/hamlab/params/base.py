@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
 
 from hamlab.errors import ConfigError
 
@@ -37,8 +37,16 @@ __all__ = [
 _CONFIG = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)
 
 SEED_MAX = 2**32 - 1
+
+
+def _seed_in_range(value: int) -> int:
+    if not 0 <= value <= SEED_MAX:
+        raise ValueError(f"a seed is an integer in [0, {SEED_MAX}]")
+    return value
+
+
 #: A seed as a pydantic field: an integer in [0, SEED_MAX].
-Seed = Annotated[int, Field(ge=0, le=SEED_MAX)]
+Seed = Annotated[int, AfterValidator(_seed_in_range)]
 #: Presets and protocols are a few kilobytes; anything larger is not one.
 MAX_FILE_BYTES = 1_000_000
 #: Tables and arrays nested deeper than this are refused (the thesis preset needs 3).
