@@ -80,7 +80,7 @@ def _controller_list(ctx: click.Context, param: click.Parameter, value: str) -> 
     bad = [c for c in names if c not in _CONTROLLERS]
     if bad or not names:
         raise click.BadParameter(
-            f"{short(value)}: expected comma-separated names from {', '.join(_CONTROLLERS)}",
+            f"{short(value)}: expected names from {', '.join(_CONTROLLERS)} (comma-separated)",
             ctx=ctx,
             param=param,
         )

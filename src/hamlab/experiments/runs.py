@@ -127,7 +127,7 @@ def run_protocol(
     samples = proto.duration_s / ts
     if samples > MAX_SAMPLES:
         raise ConfigError(
-            f"protocol {proto.name!r}: duration_s = {proto.duration_s:g} s is {samples:.3g} samples at the "
+            f"protocol {proto.name!r}: duration_s = {proto.duration_s:g} s is {samples:,.0f} samples at the "
             f"controller's {ts:g} s sample period; at most {MAX_SAMPLES:,} samples per run"
         )
     f_max = proto.max_frequency_hz()
