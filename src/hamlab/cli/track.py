@@ -14,6 +14,7 @@ import click
 from hamlab.cli._common import PLANT_CHOICE, _finite, _jsonable
 from hamlab.control.registry import CONTROLLER_NAMES
 from hamlab.errors import ConfigError
+from hamlab.params.base import SEED_MAX
 
 
 @click.command()
@@ -133,7 +134,21 @@ from hamlab.errors import ConfigError
     callback=_finite,
     help="Sensor noise standard deviation.",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, SEED_MAX),
+    default=0,
+    show_default=True,
+    help="Seed of the sensor noise.",
+)
+@click.option(
+    "--loop",
+    type=click.Choice(["auto", "compiled", "python"]),
+    default="auto",
+    show_default=True,
+    help="compiled: the fast path (refused for a pair it does not have); python: the plain "
+    "sample-by-sample loop the rig runs; auto: compiled where the pair is registered. Both agree.",
+)
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -163,6 +178,7 @@ def track(
     input_value: float | None,
     noise: float | None,
     seed: int,
+    loop: str,
     out: Path | None,
     as_json: bool,
 ) -> None:
@@ -215,13 +231,21 @@ def track(
         x0 = the_plant.initial_state(float(ref_span[0]))
         u0 = the_plant.hold_input(x0) if input_value is None else input_value
         period = rig.controller.pid.sample_period_s if sample_period is None else sample_period
-        ctrl: Any = OpenLoop(u0, period)
+        ctrl: Any = OpenLoop(u0, period, output_unit=the_plant.input_unit)
     else:
         ctrl = make_controller(controller, rig, plant)
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LimitWarning)
-        result = simulate(the_plant, ctrl, ref, duration_s=duration, seed=seed, transient_s=transient)
+        result = simulate(
+            the_plant,
+            ctrl,
+            ref,
+            duration_s=duration,
+            seed=seed,
+            transient_s=transient,
+            loop=loop,  # type: ignore[arg-type]
+        )
     for w in caught:
         click.echo(f"hamlab: warning: {w.message}", err=True)
     summary = result.summary()

@@ -22,6 +22,7 @@ from hamlab.control.registry import make_controller
 from hamlab.errors import ConfigError
 from hamlab.experiments.protocols import Protocol, load_protocol
 from hamlab.experiments.runs import make_plant
+from hamlab.params.base import check_seed
 from hamlab.params.models import RigParams
 from hamlab.plant.variants import thesis_variants, twin_variants
 from hamlab.sim.simulator import BatchResult, LimitWarning, simulate_batch
@@ -125,7 +126,7 @@ def robustness(
     if len(runs) != 1:
         raise ConfigError(f"robustness runs one reference; protocol {proto.name!r} is a sweep")
     _, reference = runs[0]
-    rng = np.random.default_rng(np.random.SeedSequence(int(seed) % (1 << 128)))
+    rng = np.random.default_rng(check_seed(seed))
     the_plant = make_plant(plant, params)
     if plant == "twin":
         P, y0s, scales = twin_variants(params, n, spread=spread, seed=rng)

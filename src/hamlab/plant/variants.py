@@ -27,7 +27,9 @@ TWIN_FACTORS = (*THESIS_FACTORS, "precharge_scale", "bulk_modulus_scale", "air_s
 def _generator(seed: int | np.random.Generator) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
         return seed
-    return np.random.default_rng(np.random.SeedSequence(int(seed) % (1 << 128)))
+    from hamlab.params.base import check_seed
+
+    return np.random.default_rng(check_seed(seed))
 
 
 def _scales(n: int, spread: float, names: tuple[str, ...], rng: np.random.Generator) -> dict[str, FloatArray]:

@@ -335,7 +335,9 @@ class Prbs(_Piecewise):
         if not (hold_s > transition_s > 0):
             raise ConfigError(f"prbs hold_s = {hold_s!r} must exceed transition_s = {transition_s!r} > 0")
         n = int(duration_s / hold_s) + 1
-        rng = np.random.default_rng(seed)
+        from hamlab.params.base import check_seed
+
+        rng = np.random.default_rng(check_seed(seed, "prbs seed"))
         levels = offset_rad + amplitude_rad * rng.choice([-1.0, 1.0], size=n + 1)
         super().__init__(np.asarray(hold_s * np.arange(1, n + 1), dtype=np.float64), levels, transition_s)
         self.amplitude_rad, self.hold_s = amplitude_rad, hold_s

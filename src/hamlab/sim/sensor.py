@@ -84,8 +84,13 @@ def noise_samples(stream_seed: int, n: int, std: float) -> FloatArray:
 
 
 def stream_seeds(seed: int | None, n: int) -> npt.NDArray[np.int64]:
-    """The noise stream seed of each of n runs from one user seed (None: fresh entropy)."""
-    ss = np.random.SeedSequence(None if seed is None else int(seed) % (1 << 128))
+    """The noise stream seed of each of n runs from one user seed (None: fresh entropy).
+
+    A seed follows :func:`hamlab.params.base.check_seed`: an integer in [0, 2³² − 1].
+    """
+    from hamlab.params.base import check_seed
+
+    ss = np.random.SeedSequence(None if seed is None else check_seed(seed))
     return ss.generate_state(n, dtype=np.uint32).astype(np.int64)
 
 

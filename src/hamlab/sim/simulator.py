@@ -129,7 +129,8 @@ def prepare(
                 f"initial_state = {initial_state!r} is invalid: expected "
                 f"{len(plant.state_names)} finite numbers {plant.state_names}"
             )
-    tr = plant.params.simulation.transient_s if transient_s is None else float(transient_s)
+    # By default the metrics skip the preset's transient, or half a run shorter than twice it.
+    tr = min(plant.params.simulation.transient_s, 0.5 * n * ts) if transient_s is None else float(transient_s)
     if not 0 <= tr < n * ts:
         raise ConfigError(
             f"transient_s = {tr!r} must lie in [0, {n * ts:g}) s, inside the run's duration "
@@ -221,7 +222,8 @@ def simulate(
     initial_state
         The plant's state at t = 0; default at rest at the reference's initial angle.
     transient_s
-        Start of the metrics window; default the preset's ``simulation.transient_s``.
+        Start of the metrics window; default the preset's ``simulation.transient_s``
+        (5 s), or half the run if that is shorter.
     hold_start
         Start the controller bumplessly at the input that holds the initial state, as
         the rig's valves pre-set the muscles before the loop is closed (this matters
