@@ -16,6 +16,12 @@ ratios compare like with like on this machine.
 * twin: the rig twin (issue 3) under the backstepping cascade, same reference, 1 ms; its
   baseline is the same closed loop with SciPy's ``solve_ivp`` (DOP853) integrating the
   twin over each 1 ms hold interval in plain Python (the tests' reference loop).
+* C: the same fixed-step loop written in C (``benchmarks/c_baseline/thesis_loop.c``),
+  built here with the system's ``gcc -O3 -march=native`` when present and timed inside
+  the program; hamlab and C are run interleaved and each reported as its best of the
+  repeats (the machine is noisy). ``c_max_abs_diff_deg`` checks it is the same loop.
+* python loop: the plain sample-by-sample loop (``loop="python"``), what the rig runs
+  live, as µs per sample.
 * compile: the first call in a fresh process with an empty numba cache (cold), and with
   the cache that run left behind (cached).
 
@@ -34,10 +40,10 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hamlab.sim.reference_loop import simulate_python
 
 from hamlab import load_preset
 from hamlab.control import Backstepping, backstepping_law, make_controller
@@ -61,7 +67,7 @@ def _median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 def _closed_loop_rhs(plant: ThesisPlant, ctrl: Backstepping) -> Callable[..., np.ndarray]:
     lo, hi = plant.input_limits
-    pm, p, gain = ctrl.kernel_spec().model, plant.packed, ctrl.gain
+    pm, p, gain = ctrl.params_vector[1:], plant.packed, ctrl.gain
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         r, rd, rdd = (v[()] for v in SINE.evaluate(t))
@@ -120,6 +126,42 @@ print(json.dumps({"import_s": t1 - t0, "first_call_s": t2 - t1}))
 """
 
 
+def bench_c(
+    plant: ThesisPlant, ctrl: Backstepping, repeats: int
+) -> tuple[Callable[[], float], np.ndarray] | None:
+    """Build the C baseline; return a timer (best of ``repeats`` runs inside C) and its angles."""
+    import shutil
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        return None
+    src = Path(__file__).with_name("c_baseline") / "thesis_loop.c"
+    work = Path(tempfile.mkdtemp(prefix="hamlab-bench-c-"))
+    exe = work / "thesis_loop"
+    subprocess.run([gcc, "-O3", "-march=native", "-o", str(exe), str(src), "-lm"], check=True)
+    rig = plant.params
+    sp = rig.sensor
+    ts = ctrl.sample_period_s
+    n = round(DURATION_S / ts)
+    n_sub = max(1, int(np.ceil(ts / rig.simulation.max_plant_step_s - 1e-9)))
+    lo, hi = plant.input_limits
+    sensor = [sp.resolution_rad, sp.travel_rad / 2, 2 * np.pi * sp.velocity_cutoff_hz]
+    values = [*plant.packed, ctrl.gain, *ctrl.params_vector[1:], ts, n, n_sub, lo, hi, *sensor]
+    values += [SINE.frequency_hz, SINE.amplitude_rad]
+    params = work / "params.txt"
+    params.write_text(" ".join(repr(float(v)) for v in values))
+    out = work / "theta.bin"
+
+    def run() -> float:
+        res = subprocess.run(
+            [str(exe), str(params), str(out), str(repeats)], capture_output=True, text=True, check=True
+        )
+        return float(res.stdout.strip())
+
+    run()
+    return run, np.fromfile(out, dtype=np.float64)
+
+
 def bench_compile() -> dict[str, float]:
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
@@ -155,7 +197,22 @@ def main() -> None:
     plant = ThesisPlant(rig)
     ctrl = Backstepping.from_params(rig)
 
-    hamlab_s, res = _median_time(lambda: simulate(plant, ctrl, SINE, duration_s=DURATION_S), args.repeats)
+    # hamlab and C interleaved, the best of each (the machine is noisy).
+    c = bench_c(plant, ctrl, 5)
+    hamlab_times, c_times = [], []
+    res = simulate(plant, ctrl, SINE, duration_s=DURATION_S)
+    for _ in range(max(3, args.repeats // 4)):
+        t0 = time.perf_counter()
+        for _ in range(4):
+            res = simulate(plant, ctrl, SINE, duration_s=DURATION_S)
+        hamlab_times.append((time.perf_counter() - t0) / 4)
+        if c is not None:
+            c_times.append(c[0]())
+    hamlab_s = min(hamlab_times)
+    c_s = min(c_times) if c_times else None
+    t0 = time.perf_counter()
+    slow = simulate(plant, Backstepping.from_params(rig), SINE, duration_s=DURATION_S, loop="python")
+    python_loop_s = time.perf_counter() - t0
     pc_s, pc_theta = bench_python_control(plant, ctrl, args.baseline_repeats)
     sp_s, sp_theta = bench_scipy(plant, ctrl, args.baseline_repeats)
 
@@ -167,13 +224,13 @@ def main() -> None:
             lambda: simulate(twin, twin_ctrl, SINE, duration_s=DURATION_S), args.repeats
         )
         t0 = time.perf_counter()
-        twin_ref = simulate_python(
+        twin_ref = simulate(
             twin,
             make_controller("backstepping", rig, "twin"),
             SINE,
             duration_s=DURATION_S,
             integrator="solve_ivp",
-            rtol=1e-8,
+            loop="python",
         )
         twin_baseline_s = time.perf_counter() - t0
 
@@ -189,6 +246,11 @@ def main() -> None:
     out: dict[str, Any] = {
         "case": "thesis model, backstepping N=10, ±20° sine 0.1 Hz, 20 s, 1 ms ZOH",
         "hamlab_s": hamlab_s,
+        "c_s": c_s,
+        "hamlab_over_c": hamlab_s / c_s if c_s else None,
+        "c_max_abs_diff_deg": float(np.degrees(np.max(np.abs(res.theta_rad - c[1])))) if c else None,
+        "python_loop_us_per_sample": 1e6 * python_loop_s / len(slow.time_s),
+        "python_loop_max_abs_diff_deg": float(np.degrees(np.max(np.abs(res.theta_rad - slow.theta_rad)))),
         "python_control_s": pc_s,
         "scipy_s": sp_s,
         "python_control_over_hamlab": pc_s / hamlab_s,
@@ -220,7 +282,13 @@ def main() -> None:
         print(json.dumps(out))
         return
     print(out["case"])
-    print(f"  hamlab          {1e3 * hamlab_s:9.2f} ms   (median of {args.repeats})")
+    print(f"  hamlab          {1e3 * hamlab_s:9.2f} ms   (best of interleaved repeats)")
+    if c_s:
+        print(
+            f"  C (gcc -O3)     {1e3 * c_s:9.2f} ms   hamlab x{out['hamlab_over_c']:.2f} C, "
+            f"max |Δθ| {out['c_max_abs_diff_deg']:.2g}°"
+        )
+    print(f"  plain loop      {out['python_loop_us_per_sample']:9.1f} µs per sample")
     print(f"  python-control  {1e3 * pc_s:9.2f} ms   x{out['python_control_over_hamlab']:.0f} hamlab")
     print(f"  scipy solve_ivp {1e3 * sp_s:9.2f} ms   x{out['scipy_over_hamlab']:.0f} hamlab")
     print(

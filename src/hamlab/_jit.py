@@ -70,6 +70,12 @@ def jit(func: F) -> F:
     return cast(F, njit(**JIT_OPTIONS)(func))
 
 
+def inline_jit(func: F) -> F:
+    """As :func:`jit`, inlined into its numba callers at numba's IR level: for the loop's
+    small per-sample parts, whose call overhead would otherwise cost as much as their work."""
+    return cast(F, njit(inline="always", **JIT_OPTIONS)(func))
+
+
 def parallel_jit(func: F) -> F:
     """As :func:`jit`, with ``prange`` loops run on all cores."""
     return cast(F, njit(parallel=True, **JIT_OPTIONS)(func))

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from pydantic import Field
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control._settings import build
 from hamlab.control.base import Controller, ControllerSettings, FloatArray
 from hamlab.control.signals import M_OMEGA, M_THETA, R_ACCEL, R_ANGLE, R_RATE
@@ -81,7 +81,7 @@ def adaptive_step(
     return u
 
 
-@jit
+@inline_jit
 def adaptive_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
     """The adaptive law in the loop's uniform signature: ``p`` = (k1, k2, γ, bound, model)."""
     return adaptive_step(

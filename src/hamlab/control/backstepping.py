@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field, field_validator
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control._settings import build
 from hamlab.control.base import Controller, ControllerSettings, FloatArray
 from hamlab.control.signals import M_OMEGA, M_THETA, R_ACCEL, R_ANGLE, R_RATE
@@ -41,7 +41,7 @@ def backstepping_law(
     return (u_prime - thesis.f2(x1, x2, model)) / thesis.g2(x1, model)
 
 
-@jit
+@inline_jit
 def backstepping_core(
     p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float
 ) -> float:

@@ -27,7 +27,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control._settings import build
 from hamlab.control.adaptive import adaptive_step
 from hamlab.control.backstepping import backstepping_law
@@ -88,7 +88,7 @@ def cascade_step(
     return float(x_d)
 
 
-@jit
+@inline_jit
 def cascade_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
     """The cascade in the loop's uniform signature (needs the measured rod position in
     voltage mode: a NaN there gives a NaN command, which the interlocks trip on)."""

@@ -20,17 +20,17 @@ import math
 
 import numpy as np
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit
 from hamlab.control.signals import M_OMEGA, M_THETA, N_SIGNALS, FloatArray
 from hamlab.errors import ConfigError
 from hamlab.params.models import SensorParams
 
 E_IDEAL, E_DIFFERENCE = 0, 1
-Q_KIND, Q_OMEGA_C = range(2)
+Q_KIND, Q_OMEGA_C, Q_DT, Q_ALPHA = range(4)
 ST_PREV, ST_VEL, ST_INIT = range(3)
 
 
-@jit
+@inline_jit
 def estimate(q: FloatArray, st: FloatArray, reading: FloatArray, dt: float, out: FloatArray) -> None:
     """The measurement from a reading into ``out``; updates the estimator state ``st``."""
     for i in range(N_SIGNALS):
@@ -42,7 +42,8 @@ def estimate(q: FloatArray, st: FloatArray, reading: FloatArray, dt: float, out:
             st[ST_PREV] = y
             st[ST_VEL] = 0.0
             st[ST_INIT] = 1.0
-        alpha = 1.0 - math.exp(-q[Q_OMEGA_C] * dt)
+        # α at the nominal interval is computed once (:meth:`Estimator.at_interval`)
+        alpha = q[Q_ALPHA] if dt == q[Q_DT] else 1.0 - math.exp(-q[Q_OMEGA_C] * dt)
         st[ST_VEL] += alpha * ((y - st[ST_PREV]) / dt - st[ST_VEL])
         st[ST_PREV] = y
         out[M_OMEGA] = st[ST_VEL]
@@ -63,6 +64,12 @@ class Estimator:
     def reset(self) -> None:
         self.state[:] = 0.0
 
+    def at_interval(self, dt_s: float) -> None:
+        """Precompute the filter's α for the nominal interval (only a speed-up: the
+        estimate is the same at any interval)."""
+        self.q[Q_DT] = float(dt_s)
+        self.q[Q_ALPHA] = 1.0 - math.exp(-self.q[Q_OMEGA_C] * float(dt_s))
+
     def estimate(self, reading: FloatArray, dt_s: float) -> FloatArray:
         """The controller's measurement vector for this reading (a new array)."""
         out = np.empty(N_SIGNALS)
@@ -79,7 +86,7 @@ class FilteredDifference(Estimator):
         if not (isinstance(cutoff_hz, float | int) and math.isfinite(cutoff_hz) and cutoff_hz > 0):
             raise ConfigError(f"velocity cutoff_hz = {cutoff_hz!r} is invalid: expected a number > 0")
         self.cutoff_hz = float(cutoff_hz)
-        super().__init__(np.array([E_DIFFERENCE, 2.0 * math.pi * self.cutoff_hz]))
+        super().__init__(np.array([E_DIFFERENCE, 2.0 * math.pi * self.cutoff_hz, np.nan, np.nan]))
 
 
 class IdealVelocity(Estimator):
@@ -88,7 +95,7 @@ class IdealVelocity(Estimator):
     name = "ideal"
 
     def __init__(self) -> None:
-        super().__init__(np.array([E_IDEAL, 0.0]))
+        super().__init__(np.array([E_IDEAL, 0.0, np.nan, np.nan]))
 
 
 def estimator_for(sensor: SensorParams) -> Estimator:

@@ -7,14 +7,14 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit
 from hamlab.control.base import Controller, ControllerSettings, FloatArray, Measurement, ReferenceSample
 from hamlab.errors import ConfigError
 
 Command = float | Callable[[FloatArray], FloatArray] | tuple[npt.ArrayLike, npt.ArrayLike]
 
 
-@jit
+@inline_jit
 def open_loop_core(
     p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float
 ) -> float:

@@ -23,7 +23,7 @@ from typing import Literal, Self
 import numpy as np
 from pydantic import ConfigDict, Field, model_validator
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control.base import Controller, ControllerSettings, FloatArray, Measurement, ReferenceSample
 from hamlab.control.signals import M_THETA, R_ANGLE
 from hamlab.params.models import PidParams, RigParams
@@ -58,7 +58,7 @@ def pid_step(p: FloatArray, s: FloatArray, r: float, y: float, dt: float) -> flo
     return u
 
 
-@jit
+@inline_jit
 def pid_law(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
     """The PID in the loop's uniform signature (angle reference, measured angle)."""
     return pid_step(p, s, ref[R_ANGLE], m[M_THETA], dt)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control.signals import M_OMEGA, M_PB, M_PT, M_ROD, M_THETA, SIGNAL_NAMES
 from hamlab.hydraulics.actuator import duty_budget_update
 from hamlab.params.models import RigParams, SafetyParams
@@ -89,78 +89,121 @@ REASONS: dict[int, tuple[str, str, str]] = {
 
 
 @jit
-def _trip(st: FloatArray, code: int, t: float, value: float, limit: float) -> int:
-    st[I_TRIPPED] = 1.0
-    st[I_CODE] = code
-    st[I_T] = t
-    st[I_VALUE] = value
-    st[I_LIMIT] = limit
-    return code
+def latch(st: FloatArray, code: int, t: float, value: float, limit: float) -> None:
+    """Record a trip in the state (once: the first trip is the one that counts)."""
+    if st[I_TRIPPED] == 0.0:
+        st[I_TRIPPED] = 1.0
+        st[I_CODE] = code
+        st[I_T] = t
+        st[I_VALUE] = value
+        st[I_LIMIT] = limit
+
+
+@inline_jit
+def measurement_check(
+    lim: FloatArray, th: float, om: float, rod: float, pb: float, pt: float
+) -> tuple[int, float, float]:
+    """The checks before the law, pure: (code, offending value, limit); code 0 is clear."""
+    code = 0
+    value = 0.0
+    limit = 0.0
+    if not math.isfinite(th):
+        code, value = TRIP_NONFINITE_ANGLE, th
+    elif lim[L_NEED_OMEGA] != 0.0 and not math.isfinite(om):
+        code, value = TRIP_NONFINITE_VELOCITY, om
+    elif lim[L_NEED_ROD] != 0.0 and not math.isfinite(rod):
+        code, value = TRIP_NONFINITE_ROD, rod
+    elif lim[L_ENABLED] != 0.0:
+        f = lim[L_FORCE_PER_PA] * (pb - pt)
+        if th < lim[L_THMIN]:
+            code, value, limit = TRIP_ANGLE_LOW, th, lim[L_THMIN]
+        elif th > lim[L_THMAX]:
+            code, value, limit = TRIP_ANGLE_HIGH, th, lim[L_THMAX]
+        elif pb > lim[L_PMAX]:  # NaN (not measured) compares false: skipped
+            code, value, limit = TRIP_PRESSURE_BICEPS, pb, lim[L_PMAX]
+        elif pt > lim[L_PMAX]:
+            code, value, limit = TRIP_PRESSURE_TRICEPS, pt, lim[L_PMAX]
+        elif rod < lim[L_ROD_LO]:
+            code, value, limit = TRIP_ROD, rod, lim[L_ROD_LO]
+        elif rod > lim[L_ROD_HI]:
+            code, value, limit = TRIP_ROD, rod, lim[L_ROD_HI]
+        elif abs(f) > lim[L_FMAX]:
+            code, value, limit = TRIP_FORCE, f, lim[L_FMAX]
+    return code, value, limit
+
+
+@inline_jit
+def clip_command(lim: FloatArray, u: float) -> float:
+    """The command inside the output range."""
+    return float(min(max(u, lim[L_UMIN]), lim[L_UMAX]))
+
+
+@inline_jit
+def command_check(
+    lim: FloatArray, u: float, ua: float, u_prev: float, have_prev: float, duty: float, dt: float
+) -> tuple[int, float, float]:
+    """The checks after the law, pure: (code, offending value, limit); code 0 is clear."""
+    code = 0
+    value = 0.0
+    limit = 0.0
+    if not math.isfinite(u):
+        code, value = TRIP_NONFINITE_COMMAND, u
+    elif lim[L_ENABLED] != 0.0:
+        step = abs(ua - u_prev)
+        if have_prev != 0.0 and step > lim[L_RATE] * (lim[L_UMAX] - lim[L_UMIN]) * dt:
+            code, value, limit = TRIP_COMMAND_RATE, step / dt / (lim[L_UMAX] - lim[L_UMIN]), lim[L_RATE]
+        elif lim[L_DUTY_CAP] > 0.0 and duty < 0.0:
+            code, value = TRIP_DUTY, duty
+    return code, value, limit
+
+
+@inline_jit
+def safe_command(lim: FloatArray, u_prev: float, have_prev: float, rod: float) -> float:
+    """The command that holds the rig once tripped (see ``SafetyParams.safe_state``)."""
+    mode = lim[L_SAFE_MODE]
+    if mode == SAFE_HOLD_LAST and have_prev != 0.0:
+        return u_prev
+    if mode == SAFE_HOLD_ROD and math.isfinite(rod):
+        return rod
+    return float(min(max(0.0, lim[L_UMIN]), lim[L_UMAX]))
+
+
+@inline_jit
+def duty_next(lim: FloatArray, duty: float, ua: float, tripped: bool, dt: float) -> float:
+    """The host-side duty-cycle budget after a sample's command (running above 1 % of range)."""
+    if lim[L_DUTY_CAP] <= 0.0:
+        return duty
+    running = abs(ua) > lim[L_DUTY_THRESHOLD] and not tripped
+    return float(duty_budget_update(duty, running, dt, lim[L_DUTY_CYCLE], lim[L_DUTY_CAP]))
 
 
 @jit
 def check_measurement(lim: FloatArray, st: FloatArray, m: FloatArray, t: float) -> int:
-    """Checks before the law; returns the latched trip code (0: run the controller)."""
+    """The latching form of :func:`measurement_check`: the trip code (0: run the controller)."""
     if st[I_TRIPPED] != 0.0:
         return int(st[I_CODE])
-    th: float = m[M_THETA]
-    if not math.isfinite(th):
-        return _trip(st, TRIP_NONFINITE_ANGLE, t, th, 0.0)
-    if lim[L_NEED_OMEGA] != 0.0 and not math.isfinite(m[M_OMEGA]):
-        return _trip(st, TRIP_NONFINITE_VELOCITY, t, m[M_OMEGA], 0.0)
-    if lim[L_NEED_ROD] != 0.0 and not math.isfinite(m[M_ROD]):
-        return _trip(st, TRIP_NONFINITE_ROD, t, m[M_ROD], 0.0)
-    if lim[L_ENABLED] == 0.0:
-        return 0
-    if th < lim[L_THMIN]:
-        return _trip(st, TRIP_ANGLE_LOW, t, th, lim[L_THMIN])
-    if th > lim[L_THMAX]:
-        return _trip(st, TRIP_ANGLE_HIGH, t, th, lim[L_THMAX])
-    pb = m[M_PB]
-    pt = m[M_PT]
-    if pb > lim[L_PMAX]:  # NaN (not measured) compares false: skipped
-        return _trip(st, TRIP_PRESSURE_BICEPS, t, pb, lim[L_PMAX])
-    if pt > lim[L_PMAX]:
-        return _trip(st, TRIP_PRESSURE_TRICEPS, t, pt, lim[L_PMAX])
-    rod = m[M_ROD]
-    if rod < lim[L_ROD_LO] or rod > lim[L_ROD_HI]:
-        return _trip(st, TRIP_ROD, t, rod, lim[L_ROD_LO] if rod < lim[L_ROD_LO] else lim[L_ROD_HI])
-    f = lim[L_FORCE_PER_PA] * (pb - pt)
-    if abs(f) > lim[L_FMAX]:
-        return _trip(st, TRIP_FORCE, t, f, lim[L_FMAX])
-    return 0
+    code, value, limit = measurement_check(lim, m[M_THETA], m[M_OMEGA], m[M_ROD], m[M_PB], m[M_PT])
+    if code != 0:
+        latch(st, code, t, value, limit)
+    return code
 
 
 @jit
 def command_out(lim: FloatArray, st: FloatArray, u: float, m: FloatArray, t: float, dt: float) -> float:
-    """Checks after the law; returns the command to write (clipped to the output range):
-    the controller's, or the safe one once tripped."""
+    """The latching form of :func:`command_check`: the command to write (clipped to the
+    output range), the controller's or, once tripped, the safe one. The compiled fast path
+    runs the same sequence with its state in local variables."""
+    ua = clip_command(lim, u)
     if st[I_TRIPPED] == 0.0:
-        if not math.isfinite(u):
-            _trip(st, TRIP_NONFINITE_COMMAND, t, u, 0.0)
-        else:
-            ua = min(max(u, lim[L_UMIN]), lim[L_UMAX])
-            if lim[L_ENABLED] != 0.0 and st[I_HAVE_UPREV] != 0.0:
-                rate = abs(ua - st[I_UPREV]) / dt / (lim[L_UMAX] - lim[L_UMIN])
-                if rate > lim[L_RATE]:
-                    _trip(st, TRIP_COMMAND_RATE, t, rate, lim[L_RATE])
-            if lim[L_ENABLED] != 0.0 and lim[L_DUTY_CAP] > 0.0 and st[I_DUTY] < 0.0:
-                _trip(st, TRIP_DUTY, t, st[I_DUTY], 0.0)
-    if st[I_TRIPPED] != 0.0:
+        code, value, limit = command_check(lim, u, ua, st[I_UPREV], st[I_HAVE_UPREV], st[I_DUTY], dt)
+        if code != 0:
+            latch(st, code, t, value, limit)
+    tripped = st[I_TRIPPED] != 0.0
+    if tripped:
         if st[I_SAFE] != st[I_SAFE]:  # NaN: the safe command is not chosen yet
-            mode = lim[L_SAFE_MODE]
-            if mode == SAFE_HOLD_LAST and st[I_HAVE_UPREV] != 0.0:
-                st[I_SAFE] = st[I_UPREV]
-            elif mode == SAFE_HOLD_ROD and math.isfinite(m[M_ROD]):
-                st[I_SAFE] = m[M_ROD]
-            else:
-                st[I_SAFE] = min(max(0.0, lim[L_UMIN]), lim[L_UMAX])
+            st[I_SAFE] = safe_command(lim, st[I_UPREV], st[I_HAVE_UPREV], m[M_ROD])
         ua = st[I_SAFE]
-    else:
-        ua = min(max(u, lim[L_UMIN]), lim[L_UMAX])
-    if lim[L_DUTY_CAP] > 0.0:
-        running = abs(ua) > lim[L_DUTY_THRESHOLD] and st[I_TRIPPED] == 0.0
-        st[I_DUTY] = duty_budget_update(st[I_DUTY], running, dt, lim[L_DUTY_CYCLE], lim[L_DUTY_CAP])
+    st[I_DUTY] = duty_next(lim, st[I_DUTY], ua, tripped, dt)
     st[I_UPREV] = ua
     st[I_HAVE_UPREV] = 1.0
     return float(ua)
@@ -283,8 +326,7 @@ class Interlocks:
 
     def trip_external(self, t_s: float) -> None:
         """Latch a trip from outside the loop (an e-stop); the next sample is safe."""
-        if not self.tripped:
-            _trip(self.state, TRIP_EXTERNAL, float(t_s), math.nan, math.nan)
+        latch(self.state, TRIP_EXTERNAL, float(t_s), math.nan, math.nan)
 
     def event(self) -> TripEvent | None:
         """The latched trip as an event, or None."""

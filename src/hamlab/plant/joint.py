@@ -16,9 +16,10 @@ _SQRT_HALF = math.sqrt(0.5)
 
 
 @jit
-def gravity_torque_n_m(theta: float, peak_torque_n_m: float) -> float:
-    """−W sin(π/4 + θ), written as −W (sin θ + cos θ)/√2."""
-    return -peak_torque_n_m * _SQRT_HALF * (math.sin(theta) + math.cos(theta))
+def gravity_torque_n_m(sin_theta: float, cos_theta: float, peak_torque_n_m: float) -> float:
+    """−W sin(π/4 + θ), written as −W (sin θ + cos θ)/√2 from sin θ and cos θ (which the
+    callers have already computed)."""
+    return -peak_torque_n_m * _SQRT_HALF * (sin_theta + cos_theta)
 
 
 @jit

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit, python_version
+from hamlab._jit import inline_jit, jit, python_version
 from hamlab._math import quadratic
 from hamlab.params.models import RigParams
 from hamlab.plant import joint
@@ -72,7 +72,7 @@ def f2(x1: float, x2: float, p: FloatArray) -> float:
     v = r * x2 * c
     k = quadratic(x, p[I_K0], p[I_K1], p[I_K2])
     cv = quadratic(v, p[I_C0], p[I_C1], p[I_C2])
-    grav = joint.gravity_torque_n_m(x1, p[I_W])
+    grav = joint.gravity_torque_n_m(s, c, p[I_W])
     return float((grav - r * r * cv * x2 * c * c - r * r * k * s * c) / p[I_INERTIA])
 
 
@@ -163,7 +163,7 @@ def monitors_init(p: FloatArray) -> FloatArray:
     return np.zeros(max(N_MONITORS, 1))
 
 
-@jit
+@inline_jit
 def loop_substep(x: FloatArray, u: float, h: float, p: FloatArray, ws: FloatArray) -> None:
     """One RK4 step of length h under the held input, in place on x."""
     th, w = rk4_step(x[0], x[1], u, h, p)
@@ -171,7 +171,7 @@ def loop_substep(x: FloatArray, u: float, h: float, p: FloatArray, ws: FloatArra
     x[1] = w
 
 
-@jit
+@inline_jit
 def loop_observe(x: FloatArray, p: FloatArray, truth: FloatArray) -> None:
     """The plant's true signals in the loop's layout (angle, rate; no rod, no pressures)."""
     truth[0] = x[0]
@@ -181,12 +181,12 @@ def loop_observe(x: FloatArray, p: FloatArray, truth: FloatArray) -> None:
     truth[4] = np.nan
 
 
-@jit
+@inline_jit
 def loop_sample(x: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: FloatArray) -> float:
     """Monitors at a sample; returns 1.0 while the joint is past an end stop."""
     return 1.0 if (x[0] > p[I_TMAX] or x[0] < p[I_TMIN]) else 0.0
 
 
-@jit
+@inline_jit
 def loop_hold(x: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
     """Monitors after a hold interval (nothing for the thesis plant)."""

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.hydraulics.actuator import actuator_speed_command, duty_budget_update, seal_friction_n
 from hamlab.hydraulics.line import (
     line_compliance_m3_per_pa,
@@ -162,14 +162,15 @@ def actuator_force_n(p_b: float, p_t: float, v_a: float, p: FloatArray) -> float
 def twin_rates(y: FloatArray, u: float, p: FloatArray, dy: FloatArray) -> None:
     """dy/dt of the twin into ``dy`` (pure: depends only on y, u and p)."""
     th, w, xa, va, pb, pt = y[0], y[1], y[2], y[3], y[4], y[5]
+    s_th = math.sin(th)
     c_th = math.cos(th)
     r = p[I_R]
-    xm = r * math.sin(th)
+    xm = r * s_th
     vm = r * c_th * w
     fcb, fct = _contractile_at(xm, pb, pt, p)
     fb = fcb + passive_force_n(xm, vm, p, I_KI0)
     ft = fct + passive_force_n(-xm, -vm, p, I_KI0)
-    torque = joint.gravity_torque_n_m(th, p[I_W]) + (fb - ft) * r * c_th
+    torque = joint.gravity_torque_n_m(s_th, c_th, p[I_W]) + (fb - ft) * r * c_th
     torque += joint.stop_torque_n_m(th, w, p[I_TMIN], p[I_TMAX], p[I_KSTOP], p[I_CSTOP])
     # actuator: demand as a fraction of full speed, then the motor's speed-force line
     demand = u / p[I_VSUP] if p[I_MODE] == 0.0 else p[I_KPOS] * (u - xa) / p[I_V0]
@@ -328,7 +329,7 @@ def precharge_pa(
         pb = np.asarray(scale, dtype=float) * pc.biceps_pa
         return (pb, pt) if pb.ndim else (float(pb), float(pt))  # type: ignore[return-value]
     w = params.joint.gravity_torque_n_m if gravity_torque_n_m is None else np.asarray(gravity_torque_n_m)
-    pb = pt - np.asarray(joint.gravity_torque_n_m(0.0, 1.0)) * w / (
+    pb = pt - np.asarray(joint.gravity_torque_n_m(0.0, 1.0, 1.0)) * w / (
         params.joint.muscle_moment_arm_m * mid_force_per_pa_m2(params)
     )
     return (pb, pt) if np.ndim(pb) else (float(pb), float(pt))  # type: ignore[return-value]
@@ -449,13 +450,13 @@ def monitors_init(p: FloatArray) -> FloatArray:
     return mon
 
 
-@jit
+@inline_jit
 def loop_substep(y: FloatArray, u: float, h: float, p: FloatArray, ws: FloatArray) -> None:
     """One RK4 step of length h under the held command, in place on y."""
     twin_rk4_step(y, u, h, p, ws)
 
 
-@jit
+@inline_jit
 def loop_observe(y: FloatArray, p: FloatArray, truth: FloatArray) -> None:
     """The twin's true signals in the loop's layout: angle, rate, rod, both pressures."""
     truth[0] = y[0]
@@ -465,7 +466,7 @@ def loop_observe(y: FloatArray, p: FloatArray, truth: FloatArray) -> None:
     truth[4] = y[5]
 
 
-@jit
+@inline_jit
 def loop_sample(y: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: FloatArray) -> float:
     """The chain's monitors at a sample (true values), its recorded signals into ``extra``;
     returns 1.0 while the joint is past an end stop."""
@@ -492,7 +493,7 @@ def loop_sample(y: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: 
     return 1.0 if (y[0] > p[I_TMAX] or y[0] < p[I_TMIN]) else 0.0
 
 
-@jit
+@inline_jit
 def loop_hold(y: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
     """After a hold interval: the motor's thermal budget (running while the rod moves)."""
     running = abs(y[3]) > 0.01 * p[I_V0]

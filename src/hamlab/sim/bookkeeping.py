@@ -14,7 +14,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit
 from hamlab.control.signals import M_OMEGA, M_ROD, M_THETA
 
 FloatArray = npt.NDArray[np.float64]
@@ -49,9 +49,9 @@ def new_stats() -> FloatArray:
     return stats
 
 
-@jit
+@inline_jit
 def track_sample(
-    stats: FloatArray,
+    st: tuple[float, float, float, float, float, float, float, float],
     k: int,
     n: int,
     i_start: int,
@@ -60,22 +60,35 @@ def track_sample(
     ua: float,
     ts: float,
     contact: float,
-) -> None:
-    """Tracking statistics at sample k of n (the last sample holds no command)."""
-    stats[S_REF_MIN] = min(stats[S_REF_MIN], r)
-    stats[S_REF_MAX] = max(stats[S_REF_MAX], r)
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """Tracking statistics after sample k of n (the last sample holds no command), as a
+    tuple laid out as the first eight of :data:`S_MAX_ERR` ... :data:`S_REF_MAX` (pure:
+    the compiled loop keeps it in registers, the plain loop in its stats vector)."""
+    max_err, sum_sq, count, contact_n, max_u, effort, ref_min, ref_max = st
+    ref_min = min(ref_min, r)
+    ref_max = max(ref_max, r)
     if k >= i_start:
         e = abs(r - theta)
-        stats[S_MAX_ERR] = max(stats[S_MAX_ERR], e)
-        stats[S_SUM_SQ] += e * e
-        stats[S_COUNT] += 1.0
-    stats[S_CONTACT_SAMPLES] += contact
+        max_err = max(max_err, e)
+        sum_sq += e * e
+        count += 1.0
+    contact_n += contact
     if k < n:
-        stats[S_MAX_ABS_U] = max(stats[S_MAX_ABS_U], abs(ua))
-        stats[S_EFFORT] += abs(ua) * ts
+        max_u = max(max_u, abs(ua))
+        effort += abs(ua) * ts
+    return max_err, sum_sq, count, contact_n, max_u, effort, ref_min, ref_max
 
 
-@jit
+def track_into(stats: FloatArray, k: int, n: int, i_start: int, r: float, theta: float, ua: float,
+               ts: float, contact: float) -> None:  # fmt: skip
+    """:func:`track_sample` on a stats vector (the plain loop's bookkeeping)."""
+    st = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
+    out = track_sample(st, k, n, i_start, r, theta, ua, ts, contact)
+    stats[0:6] = out[:6]
+    stats[S_REF_MIN], stats[S_REF_MAX] = out[6], out[7]
+
+
+@inline_jit
 def record_row(
     row: FloatArray,
     x: FloatArray,
@@ -105,7 +118,7 @@ def record_row(
         row[N_BASE_COLS + ne + j] = cst[diag[j]] if j < diag.shape[0] else np.nan
 
 
-@jit
+@inline_jit
 def all_finite(x: FloatArray) -> bool:
     for i in range(x.shape[0]):  # noqa: SIM110 (numba compiles the loop, not a generator)
         if not math.isfinite(x[i]):

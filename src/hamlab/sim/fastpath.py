@@ -60,7 +60,20 @@ from numba import prange
 from hamlab._jit import jit, parallel_jit
 from hamlab.control.estimators import estimate
 from hamlab.control.signals import N_SIGNALS
-from hamlab.loop.interlocks import I_TRIPPED, N_ISTATE, check_measurement, command_out
+from hamlab.loop.interlocks import (
+    I_DUTY,
+    I_HAVE_UPREV,
+    I_SAFE,
+    I_TRIPPED,
+    I_UPREV,
+    N_ISTATE,
+    clip_command,
+    command_check,
+    duty_next,
+    latch,
+    measurement_check,
+    safe_command,
+)
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
 from hamlab.sim.sensor import noise_draw, read_sensors, seed_noise
 {imports}
@@ -77,6 +90,14 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     extra = np.full(max({plant_alias}.N_EXTRA, 1), np.nan)[: {plant_alias}.N_EXTRA]
+    # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
+    # the same sequence on its state vector in the plain loop).
+    tripped = ist[I_TRIPPED] != 0.0
+    u_prev = ist[I_UPREV]
+    have_prev = ist[I_HAVE_UPREV]
+    duty = ist[I_DUTY]
+    u_safe = ist[I_SAFE]
+    trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
     for k in range(n + 1):
@@ -85,15 +106,31 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
         r = ref[k]
-        if check_measurement(lim, ist, meas, t) == 0:
+        if not tripped:
+            code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
+            if code != 0:
+                latch(ist, code, t, value, limit)
+                tripped = True
+        if not tripped:
             u = {law_alias}(cp, cst, meas, r, t, ts)
+            ua = clip_command(lim, u)
+            code, value, limit = command_check(lim, u, ua, u_prev, have_prev, duty, ts)
+            if code != 0:
+                latch(ist, code, t, value, limit)
+                tripped = True
         else:
             u = np.nan
-        ua = command_out(lim, ist, u, meas, t, ts)
+        if tripped:
+            if u_safe != u_safe:
+                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
+            ua = u_safe
+        duty = duty_next(lim, duty, ua, tripped, ts)
+        u_prev = ua
+        have_prev = 1.0
         contact = {plant_alias}.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, ist[I_TRIPPED], extra, cst, diag)
-        track_sample(stats, k, n, i_start, r[0], x[0], ua, ts, contact)
+            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+        trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
                 {plant_alias}.loop_substep(x, ua, h, p, ws)
@@ -102,6 +139,14 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
                 stats[S_DIVERGED] = 1.0
                 break
     stats[S_FINAL_THETA] = x[0]
+    for i in range(6):
+        stats[i] = trk[i]
+    stats[7] = trk[6]
+    stats[8] = trk[7]
+    ist[I_UPREV] = u_prev
+    ist[I_HAVE_UPREV] = have_prev
+    ist[I_DUTY] = duty
+    ist[I_SAFE] = u_safe
 
 
 @parallel_jit

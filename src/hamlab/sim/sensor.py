@@ -22,7 +22,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from hamlab._jit import jit
+from hamlab._jit import inline_jit, jit
 from hamlab.control.estimators import estimator_for
 from hamlab.control.signals import M_OMEGA, M_THETA, N_SIGNALS
 from hamlab.params.models import SensorParams
@@ -39,7 +39,7 @@ def pack_sensor(params: SensorParams) -> FloatArray:
     )
 
 
-@jit
+@inline_jit
 def quantise_angle(theta: float, noise: float, q: FloatArray) -> float:
     """The potentiometer's reading: noisy, saturated at the travel, quantised."""
     y = theta + noise
@@ -49,7 +49,7 @@ def quantise_angle(theta: float, noise: float, q: FloatArray) -> float:
     return float(math.floor(y / lsb + 0.5) * lsb)
 
 
-@jit
+@inline_jit
 def read_sensors(truth: FloatArray, noise: float, q: FloatArray, reading: FloatArray) -> None:
     """A reading vector from the plant's true signals (same layout)."""
     for i in range(N_SIGNALS):
@@ -59,7 +59,7 @@ def read_sensors(truth: FloatArray, noise: float, q: FloatArray, reading: FloatA
         reading[M_OMEGA] = np.nan
 
 
-@jit
+@inline_jit
 def noise_draw(std: float) -> float:
     """One noise sample from numba's generator (seeded by :func:`seed_noise`)."""
     if std > 0.0:

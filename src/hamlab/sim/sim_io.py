@@ -122,4 +122,4 @@ class SimulationLogger:
         self.times[k] = t_s
         self.references[k] = reference
         ts = self.controller.sample_period_s if k == 0 else t_s - self.times[k - 1]
-        bk.track_sample(self.stats, k, self.n, self.i_start, reference[0], io.x[0], written, ts, io.contact)
+        bk.track_into(self.stats, k, self.n, self.i_start, reference[0], io.x[0], written, ts, io.contact)

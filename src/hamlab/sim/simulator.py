@@ -291,6 +291,7 @@ def simulate(
     use_fast = loop != "python" and why_not is None
     _start_controller(controller, plant, setup, hold_start, seed)
     est.reset()
+    est.at_interval(setup.sample_period_s)
     ilk = _interlocks(plant, controller, interlocks)
     sp = setup.sensor
     seed0 = int(stream_seeds(seed, 1)[0])
@@ -578,6 +579,7 @@ def simulate_batch(
     if stds.shape != (n_var,) or np.any(stds < 0) or not np.all(np.isfinite(stds)):
         raise ConfigError(f"noise_std_rad must be {n_var} finite values >= 0")
     est = estimator_for(sp)
+    est.at_interval(setup.sample_period_s)
     ilk = _interlocks(plant, controller, interlocks)
     seeds = stream_seeds(seed, n_var)
     mon0s = np.ascontiguousarray(np.stack([plant.parts.monitors_init(P[b]) for b in range(n_var)]))
