@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from hamlab import DataError, load_preset
 from hamlab.cli import main
 from hamlab.data import example_path
+from hamlab.sysid._checks import IdentificationWarning
 from hamlab.sysid.calibrate import calibrate_twin, simulate_open_loop, with_fields
 from hamlab.sysid.characterize import StaticLawFit, _force_per_pa, fit_hanging_steady, fit_hanging_transient
 from hamlab.sysid.data import read_table, read_timeseries
@@ -101,7 +103,9 @@ def test_narx_recovers_a_polynomial_narx_system() -> None:
     for k in range(1, u.size):
         y[k] = 0.7 * y[k - 1] + 0.5 * u[k - 1] + 0.3 * u[k - 1] ** 2 - 0.1 * y[k - 1] * u[k - 1]
     narx = NARX(n_y=1, n_u=1, delay=1, degree=2).fit(u, y, sample_period_s=0.01)
-    best_linear = max(tfest(u, y, 0.01, n_poles=n, n_zeros=0).fit_percent_ for n in (1, 2))
+    with warnings.catch_warnings():  # the 2-pole fit of a discrete system puts a pole past Nyquist
+        warnings.simplefilter("ignore", IdentificationWarning)
+        best_linear = max(tfest(u, y, 0.01, n_poles=n, n_zeros=0).fit_percent_ for n in (1, 2))
     assert narx.fit_percent_ > 99.9 > best_linear
 
 

@@ -1,20 +1,33 @@
 """Continuous-time transfer-function estimation, the counterpart of MATLAB's ``tfest``.
 
-Model: y = G(s) u(t − τ), G(s) = B(s)/A(s), with ``n_poles`` poles, ``n_zeros`` zeros, a
-given input delay τ, zero initial conditions and a zero-order-hold input between
-samples (MATLAB's default ``InterSample = 'zoh'``).
+Model: y = G(s) u(t − τ) + free response, G(s) = B(s)/A(s), with ``n_poles`` poles,
+``n_zeros`` zeros, an input delay τ (given, or estimated with ``input_delay_s="auto"``)
+and a zero-order-hold input between samples (MATLAB's default ``InterSample = 'zoh'``;
+fractional delays are exact under the hold, see :mod:`hamlab.sysid.zoh`).
+
+Data conditioning, the choices MATLAB leaves to the user:
+
+* ``detrend``: ``"none"`` (the default: the model maps zero input to zero output, right
+  for records that start at rest), ``"mean"`` (remove each signal's mean: the model lives
+  around the operating point, right for records taken mid-operation, such as the
+  hair-dryer) or ``"linear"`` (remove a straight line from each).
+* ``initial_state``: ``"zero"`` (the default) or ``"estimate"``: the initial state is
+  fitted by least squares, as MATLAB's ``compare`` does by default; during the fit it is
+  estimated jointly with the numerator (MATLAB's ``tfest`` ``InitialCondition``).
 
 Method, in the order MATLAB's own ``tfest`` works:
 
-1. **Initialisation** from a discrete-time ARX fit (least squares) or, with
-   ``init="iv"``, a refined instrumental-variable step that uses the ARX model's simulated
-   output as instruments (unbiased under output noise). The discrete poles are mapped to
-   continuous ones by s = ln(z)/T, reflected into the left half plane if needed.
+1. **Initialisation** from discrete-time ARX and instrumental-variable fits (``init``
+   chooses which comes first) plus two generic pole sets; every start is refined and the
+   best kept. Discrete poles map to continuous ones by s = ln(z)/T, reflected into the
+   left half plane if needed.
 2. **Output-error refinement**: minimise ‖y − ŷ‖₂ with ŷ the simulated (not predicted)
-   output. The denominator is parameterised as a product of factors s² + e^α s + e^β
-   (and s + e^γ for an odd order), which keeps every candidate strictly stable; for a
-   given denominator the numerator enters linearly and is solved by least squares
-   (variable projection), so the search runs over the poles only.
+   output. The denominator is a product of factors s² + e^α s + e^β (and s + e^γ), which
+   keeps every candidate strictly stable; α, β, γ are *bounded* so that no pole runs
+   beyond ``POLE_BOUND_NYQUIST`` times the Nyquist frequency (a warning names any pole
+   past Nyquist itself). For a given denominator the numerator (and the initial state)
+   enter linearly and are solved by least squares (variable projection), so the search
+   runs over the poles (and the delay) only.
 
 The fitted model reports MATLAB's fit %, NRMSE and R² on the estimation data.
 """
@@ -22,108 +35,110 @@ The fitted model reports MATLAB's fit %, NRMSE and R² on the estimation data.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
-from scipy.linalg import expm
 from scipy.optimize import least_squares
 
-from hamlab._jit import jit
 from hamlab.errors import ConfigError, DataError
+from hamlab.sysid._checks import IdentificationWarning, as_choice, as_positive, as_vector
 from hamlab.sysid.fit import fit_percent, nrmse, r2
+from hamlab.sysid.zoh import (
+    mode_basis,
+    scaled_den,
+    shift_samples,
+    simulate,
+    split_delay,
+    state_responses,
+)
 
 FloatArray = npt.NDArray[np.float64]
+
+
+Detrend = Literal["none", "mean", "linear"]
+InitialState = Literal["zero", "estimate"]
+DETRENDS: tuple[str, ...] = ("none", "mean", "linear")
+INITIAL_STATES: tuple[str, ...] = ("zero", "estimate")
+#: No fitted pole may be faster than this multiple of the Nyquist frequency π/T.
+POLE_BOUND_NYQUIST = 10.0
+#: Pole magnitudes, in units of 1/T, below which the search does not go.
+_SLOWEST = 1e-7
 
 
 def _check_io(
     u: npt.ArrayLike, y: npt.ArrayLike, sample_period_s: float, min_samples: int
 ) -> tuple[FloatArray, FloatArray]:
-    ua = np.asarray(u, dtype=float).reshape(-1)
-    ya = np.asarray(y, dtype=float).reshape(-1)
+    ua = as_vector(u, "u")
+    ya = as_vector(y, "y")
     if ua.shape != ya.shape:
         raise DataError(f"input and output differ in length ({ua.size} vs {ya.size})")
     if ua.size < min_samples:
         raise DataError(f"{ua.size} samples; this model needs at least {min_samples}")
     if not (np.all(np.isfinite(ua)) and np.all(np.isfinite(ya))):
         raise DataError("input and output must be finite (no NaN or inf)")
-    if not (math.isfinite(sample_period_s) and sample_period_s > 0):
-        raise ConfigError(f"sample_period_s = {sample_period_s!r} must be > 0")
+    as_positive(sample_period_s, "sample_period_s")
     if np.ptp(ua) == 0:
         raise DataError("the input is constant: it excites nothing")
     return ua, ya
 
 
+def detrend_signal(x: npt.ArrayLike, kind: str) -> tuple[FloatArray, FloatArray]:
+    """(x − trend, trend) for ``kind`` in ``"none"``, ``"mean"``, ``"linear"``."""
+    as_choice(kind, "detrend", DETRENDS)
+    xa = as_vector(x, "x")
+    if kind == "none":
+        trend = np.zeros_like(xa)
+    elif kind == "mean":
+        trend = np.full_like(xa, float(np.mean(xa)))
+    else:
+        k = np.arange(xa.size, dtype=float)
+        trend = np.polyval(np.polyfit(k, xa, 1), k)
+    return xa - trend, trend
+
+
+def min_samples(n_poles: int, n_zeros: int) -> int:
+    """Samples a ``tfest`` model of this order needs (after the delay)."""
+    return 4 * (n_poles + n_zeros + 2)
+
+
+def max_input_delay_s(n_samples: int, sample_period_s: float, n_poles: int, n_zeros: int) -> float:
+    """The longest input delay a record of ``n_samples`` can support for this order."""
+    return max(n_samples - min_samples(n_poles, n_zeros), 0) * sample_period_s
+
+
 def delay_input(u: FloatArray, delay_s: float, sample_period_s: float) -> FloatArray:
-    """u(t − τ) on the sample grid: whole samples shifted exactly, a fraction linearly."""
+    """u(t − τ) on the sample grid: whole samples shifted exactly, a fraction linearly.
+
+    Kept for compatibility; the estimators no longer use it. A linear blend is *not* the
+    hold's delay; :func:`hamlab.sysid.zoh.simulate` treats fractions exactly.
+    """
     if delay_s == 0:
         return u
-    d = delay_s / sample_period_s
-    k = math.floor(d)
-    frac = d - k
-    shifted = np.concatenate([np.zeros(k), u[: u.size - k]]) if k > 0 else u.copy()
-    if frac > 1e-12:
+    k, frac = split_delay(delay_s, sample_period_s)
+    shifted = shift_samples(u, k).copy()
+    if frac > 0:
         prev = np.concatenate([[0.0], shifted[:-1]])
         shifted = (1 - frac) * shifted + frac * prev
     return shifted
 
 
-@jit
-def _dss_response(ad: FloatArray, bd: FloatArray, c: FloatArray, d: float, u: FloatArray) -> FloatArray:
-    n = ad.shape[0]
-    x = np.zeros(n)
-    xn = np.zeros(n)
-    y = np.empty(u.size)
-    for k in range(u.size):
-        acc = d * u[k]
-        for i in range(n):
-            acc += c[i] * x[i]
-        y[k] = acc
-        for i in range(n):
-            s = bd[i] * u[k]
-            for j in range(n):
-                s += ad[i, j] * x[j]
-            xn[i] = s
-        x, xn = xn, x
-    return y
+def simulate_tf(
+    num: npt.ArrayLike,
+    den: npt.ArrayLike,
+    u: FloatArray,
+    sample_period_s: float,
+    *,
+    input_delay_s: float = 0.0,
+) -> FloatArray:
+    """Zero-state response of B(s)/A(s) e^{−sτ} to a zero-order-held input sampled at T.
 
-
-def simulate_tf(num: npt.ArrayLike, den: npt.ArrayLike, u: FloatArray, sample_period_s: float) -> FloatArray:
-    """Zero-state response of B(s)/A(s) to a zero-order-held input sampled at T.
-
-    Controllable canonical state space, discretised exactly (matrix exponential of the
-    augmented system), stepped by a compiled loop.
+    Controllable canonical state space in normalised time, discretised exactly (matrix
+    exponential of the augmented system), stepped by a compiled loop.
     """
-    a = np.atleast_1d(np.asarray(den, dtype=float))
-    b = np.atleast_1d(np.asarray(num, dtype=float))
-    if a[0] == 0:
-        raise ConfigError("the denominator's leading coefficient must be non-zero")
-    b, a = b / a[0], a / a[0]
-    n = a.size - 1
-    if b.size > a.size:
-        raise ConfigError("an improper transfer function (more zeros than poles) cannot be simulated")
-    b = np.concatenate([np.zeros(n + 1 - b.size), b])
-    if n == 0:
-        return np.asarray(b[0] * np.asarray(u, dtype=float), dtype=float)
-    A = np.zeros((n, n))
-    A[0, :] = -a[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A * sample_period_s
-    M[0, n] = sample_period_s
-    E = expm(M)
-    c = b[1:] - b[0] * a[1:]
-    return np.asarray(
-        _dss_response(
-            np.ascontiguousarray(E[:n, :n]),
-            np.ascontiguousarray(E[:n, n]),
-            c,
-            float(b[0]),
-            np.ascontiguousarray(u, dtype=float),
-        ),
-        dtype=float,
-    )
+    return simulate(num, den, u, sample_period_s, input_delay_s=input_delay_s)
 
 
 def _den_from_params(theta: FloatArray, n_poles: int) -> FloatArray:
@@ -164,13 +179,18 @@ def _stable_continuous_poles(z_poles: npt.ArrayLike, sample_period_s: float) -> 
     return np.asarray(out)
 
 
+def _arx_regressors(u: FloatArray, y: FloatArray, na: int, nb: int, nk: int) -> tuple[FloatArray, int]:
+    """Rows [−y[k−1..k−na], u[k−nk..k−nk−nb+1]] for k = n0..N−1."""
+    n0 = max(na, nb + nk - 1)
+    N = y.size
+    cols = [-y[n0 - i : N - i] for i in range(1, na + 1)]
+    cols += [u[n0 - nk - j : N - nk - j] for j in range(nb)]
+    return np.column_stack(cols), n0
+
+
 def _arx(u: FloatArray, y: FloatArray, na: int, nb: int, nk: int) -> tuple[FloatArray, FloatArray]:
     """Least-squares ARX: A(q) y = B(q) q^-nk u. Returns (a, b) with a[0] = 1."""
-    n0 = max(na, nb + nk - 1)
-    rows = []
-    for k in range(n0, y.size):
-        rows.append(np.concatenate([-y[k - na : k][::-1], u[k - nk - nb + 1 : k - nk + 1][::-1]]))
-    Phi = np.asarray(rows)
+    Phi, n0 = _arx_regressors(u, y, na, nb, nk)
     theta, *_ = np.linalg.lstsq(Phi, y[n0:], rcond=None)
     return np.concatenate([[1.0], theta[:na]]), np.concatenate([np.zeros(nk), theta[na:]])
 
@@ -179,14 +199,44 @@ def _iv(u: FloatArray, y: FloatArray, na: int, nb: int, nk: int) -> tuple[FloatA
     """One instrumental-variable refinement of ARX, instruments from the ARX simulation."""
     a, b = _arx(u, y, na, nb, nk)
     x = np.asarray(signal.lfilter(b, a, u), dtype=float)
-    n0 = max(na, nb + nk - 1)
-    rows, inst = [], []
-    for k in range(n0, y.size):
-        rows.append(np.concatenate([-y[k - na : k][::-1], u[k - nk - nb + 1 : k - nk + 1][::-1]]))
-        inst.append(np.concatenate([-x[k - na : k][::-1], u[k - nk - nb + 1 : k - nk + 1][::-1]]))
-    Phi, Z = np.asarray(rows), np.asarray(inst)
+    if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e6 * (np.max(np.abs(y)) + 1e-300):
+        return a, b  # an unstable ARX model gives no usable instruments
+    Phi, n0 = _arx_regressors(u, y, na, nb, nk)
+    Z, _ = _arx_regressors(u, x, na, nb, nk)
     theta = np.linalg.lstsq(Z.T @ Phi, Z.T @ y[n0:], rcond=None)[0]
     return np.concatenate([[1.0], theta[:na]]), np.concatenate([np.zeros(nk), theta[na:]])
+
+
+def estimate_delay(
+    u: npt.ArrayLike,
+    y: npt.ArrayLike,
+    sample_period_s: float,
+    *,
+    n_poles: int = 2,
+    max_delay_s: float | None = None,
+) -> float:
+    """The input delay (whole samples) whose ARX(n, n, 1 + d) fit leaves the least error.
+
+    The zero-order hold already costs one sample, so d = 0 means no delay. The scan runs
+    to ``max_delay_s`` (default: a fifth of the record, at most 200 samples).
+    """
+    ts = as_positive(sample_period_s, "sample_period_s")
+    ua, ya = _check_io(u, y, ts, min_samples=4 * (n_poles + 2))
+    d_max = min(ua.size // 5, 200) if max_delay_s is None else int(max_delay_s / ts + 1e-9)
+    d_max = max(0, min(d_max, ua.size - 4 * (n_poles + 2)))
+    na = nb = n_poles
+    best = (math.inf, 0)
+    y0 = ya - ya.mean()
+    u0 = ua - ua.mean()
+    n0 = max(na, nb + d_max)
+    for d in range(d_max + 1):
+        Phi, first = _arx_regressors(u0, y0, na, nb, 1 + d)
+        Phi, target = Phi[n0 - first :], y0[n0:]  # the same rows for every d
+        theta, *_ = np.linalg.lstsq(Phi, target, rcond=None)
+        loss = float(np.sum((Phi @ theta - target) ** 2))
+        if loss < best[0] * (1 - 1e-9):
+            best = (loss, d)
+    return best[1] * ts
 
 
 class TransferFunctionEstimator:
@@ -197,17 +247,27 @@ class TransferFunctionEstimator:
     n_poles, n_zeros
         Orders of A and B (``n_zeros < n_poles``: a proper model).
     input_delay_s
-        A known input delay τ (MATLAB's ``'InputDelay'``); not estimated.
+        The input delay τ (MATLAB's ``'InputDelay'``), or ``"auto"``: scanned by ARX over
+        whole samples (:func:`estimate_delay`), then refined, fraction included, with the
+        poles.
     init
-        ``"arx"`` or ``"iv"``: how the poles are initialised.
+        ``"arx"`` or ``"iv"``: which initialisation is tried first (both are tried).
     max_iter
-        Function evaluations of the output-error search.
+        Function evaluations of the output-error search, per start.
+    detrend
+        ``"none"`` (default), ``"mean"`` or ``"linear"`` (see the module docstring).
+    initial_state
+        ``"zero"`` (default) or ``"estimate"`` (least squares, as MATLAB's ``compare``).
 
     Attributes (after ``fit``)
     --------------------------
     num_, den_ : coefficients in descending powers of s, ``den_`` monic.
-    fit_percent_, nrmse_, r2_ : goodness of fit on the estimation data.
-    y_hat_ : the simulated output on the estimation data.
+    input_delay_s_ : the delay used (the estimate when ``input_delay_s="auto"``).
+    u_offset_, y_offset_ : the means removed by ``detrend`` (0 for ``"none"``).
+    fit_percent_, nrmse_, r2_ : goodness of fit on the (detrended) estimation data.
+    fit_percent_zero_initial_state_ : the same model's fit from a zero initial state.
+    y_hat_ : the simulated output on the estimation data, trend added back.
+    warnings_ : the :class:`IdentificationWarning` messages this fit issued.
 
     Examples
     --------
@@ -224,83 +284,232 @@ class TransferFunctionEstimator:
         *,
         n_poles: int = 2,
         n_zeros: int = 0,
-        input_delay_s: float = 0.0,
+        input_delay_s: float | Literal["auto"] = 0.0,
         init: Literal["arx", "iv"] = "arx",
         max_iter: int = 400,
+        detrend: Detrend = "none",
+        initial_state: InitialState = "zero",
     ) -> None:
         self.n_poles = n_poles
         self.n_zeros = n_zeros
         self.input_delay_s = input_delay_s
         self.init = init
         self.max_iter = max_iter
+        self.detrend = detrend
+        self.initial_state = initial_state
 
     def _validate(self) -> None:
         if not (isinstance(self.n_poles, int) and self.n_poles >= 1):
             raise ConfigError(f"n_poles = {self.n_poles!r} must be an integer >= 1")
         if not (isinstance(self.n_zeros, int) and 0 <= self.n_zeros < self.n_poles):
             raise ConfigError(f"n_zeros = {self.n_zeros!r} must be an integer in [0, n_poles)")
-        if not (math.isfinite(self.input_delay_s) and self.input_delay_s >= 0):
-            raise ConfigError(f"input_delay_s = {self.input_delay_s!r} must be >= 0")
-        if self.init not in ("arx", "iv"):
-            raise ConfigError(f"init = {self.init!r}: expected 'arx' or 'iv'")
+        if self.input_delay_s != "auto":
+            d = self.input_delay_s
+            if isinstance(d, bool) or not isinstance(d, int | float) or not (math.isfinite(d) and d >= 0):
+                raise ConfigError(f"input_delay_s = {d!r}: expected a number of seconds >= 0 or 'auto'")
+        as_choice(self.init, "init", ("arx", "iv"))
+        as_choice(self.detrend, "detrend", DETRENDS)
+        as_choice(self.initial_state, "initial_state", INITIAL_STATES)
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ConfigError(f"max_iter = {self.max_iter!r} must be an integer >= 1")
 
-    def _numerator_ls(
-        self, den: FloatArray, ud: FloatArray, y: FloatArray, ts: float
-    ) -> tuple[FloatArray, FloatArray]:
-        basis = np.column_stack(
-            [simulate_tf(np.eye(self.n_zeros + 1)[i], den, ud, ts) for i in range(self.n_zeros + 1)]
-        )
-        coef = np.asarray(np.linalg.lstsq(basis, y, rcond=None)[0], dtype=float)
-        return coef, np.asarray(basis @ coef, dtype=float)  # coef in descending powers of s
+    # -- the linear part of the problem ------------------------------------------------
+
+    def _project(
+        self, den_s: FloatArray, u: FloatArray, y: FloatArray, delay_samples: float, estimate_x0: bool
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(numerator in s' ascending, mode coefficients, ŷ) for a normalised denominator."""
+        n, m = self.n_poles, self.n_zeros
+        k, frac = split_delay(delay_samples, 1.0)
+        X = state_responses(den_s, shift_samples(u, k), frac)
+        cols = [X[:, n - 1 - j] for j in range(m + 1)]
+        if estimate_x0:
+            cols.extend(mode_basis(den_s, u.size).T)
+        B = np.column_stack(cols)
+        scale = np.linalg.norm(B, axis=0)
+        scale[scale == 0] = 1.0
+        coef = np.linalg.lstsq(B / scale, y, rcond=None)[0] / scale
+        return coef[: m + 1], coef[m + 1 :], np.asarray(B @ coef, dtype=float)
+
+    def _bounds(self, free_delay: tuple[float, float] | None) -> tuple[FloatArray, FloatArray]:
+        top = math.log(POLE_BOUND_NYQUIST * math.pi)
+        lo: list[float] = []
+        hi: list[float] = []
+        for _ in range(self.n_poles // 2):  # s'² + e^α s' + e^β: |p| ≤ 2 e^top
+            lo += [math.log(_SLOWEST), 2 * math.log(_SLOWEST)]
+            hi += [top + math.log(2.0), 2 * top]
+        if self.n_poles % 2:
+            lo.append(math.log(_SLOWEST))
+            hi.append(top)
+        if free_delay is not None:
+            lo.append(free_delay[0])
+            hi.append(free_delay[1])
+        return np.array(lo), np.array(hi)
+
+    def _starts(self, u: FloatArray, y: FloatArray, delay_samples: float) -> list[FloatArray]:
+        n = self.n_poles
+        ud = shift_samples(u, int(delay_samples))
+        starts: list[FloatArray] = []
+        methods = (_iv, _arx) if self.init == "iv" else (_arx, _iv)
+        for method in methods:
+            try:
+                a, _ = method(ud, y, n, n, 1)
+                z = np.roots(a)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            if np.all(np.isfinite(z)):
+                starts.append(_params_from_poles(_stable_continuous_poles(z, 1.0), n))
+        for w_lo, w_hi, zeta in ((0.01, 0.3, 0.7), (0.05, 1.5, 0.1)):
+            w = np.geomspace(w_lo, w_hi, max(n // 2 + n % 2, 1))
+            poles: list[complex] = []
+            for i in range(n // 2):
+                poles += [complex(-zeta * w[i], w[i] * math.sqrt(1 - zeta**2))] * 1
+                poles += [complex(-zeta * w[i], -w[i] * math.sqrt(1 - zeta**2))]
+            if n % 2:
+                poles.append(complex(-w[-1], 0.0))
+            starts.append(_params_from_poles(poles, n))
+        if n >= 2:  # order continuation: the best model one pole smaller, plus a pole at Nyquist
+            lower = TransferFunctionEstimator(
+                n_poles=n - 1,
+                n_zeros=min(self.n_zeros, n - 2),
+                input_delay_s=delay_samples,
+                init=self.init,
+                max_iter=self.max_iter,
+                initial_state=self.initial_state,
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IdentificationWarning)
+                lower.fit(u, y, sample_period_s=1.0)
+            starts.append(_params_from_poles([*lower.poles_, -math.pi], n))
+        return starts
+
+    # -- fitting -----------------------------------------------------------------------
 
     def fit(self, u: npt.ArrayLike, y: npt.ArrayLike, *, sample_period_s: float) -> TransferFunctionEstimator:
         self._validate()
-        ts = float(sample_period_s)
-        ua, ya = _check_io(u, y, ts, min_samples=4 * (self.n_poles + self.n_zeros + 2))
-        ud = delay_input(ua, self.input_delay_s, ts)
-        na = self.n_poles
-        a, _ = (_iv if self.init == "iv" else _arx)(ud, ya, na, na, 1)
-        poles = _stable_continuous_poles(np.roots(a), ts)
-        theta0 = _params_from_poles(poles, self.n_poles)
+        ts = as_positive(sample_period_s, "sample_period_s")
+        need = min_samples(self.n_poles, self.n_zeros)
+        ua, ya = _check_io(u, y, ts, min_samples=need)
+        ud, _ = detrend_signal(ua, self.detrend)
+        yd, y_trend = detrend_signal(ya, self.detrend)
+        self.u_offset_ = float(np.mean(ua - ud))
+        self.y_offset_ = float(np.mean(y_trend))
+        limit = max_input_delay_s(ua.size, ts, self.n_poles, self.n_zeros)
+        free_delay: tuple[float, float] | None = None
+        if self.input_delay_s == "auto":
+            d0 = estimate_delay(ud, yd, ts, n_poles=self.n_poles) / ts
+            free_delay = (max(d0 - 1.0, 0.0), min(d0 + 1.0, limit / ts))
+            delay0 = d0
+        else:
+            if self.input_delay_s > limit:
+                raise ConfigError(
+                    f"input_delay_s = {self.input_delay_s!r} s is too long for this record: at most "
+                    f"{limit:g} s ({ua.size} samples of {ts:g} s, less the {need} the model needs)"
+                )
+            delay0 = float(self.input_delay_s) / ts
+        estimate_x0 = self.initial_state == "estimate"
+        n = self.n_poles
+        big = np.full(ya.size, 1e3 * (float(np.std(yd)) + 1e-300))
+
+        def unpack(theta: FloatArray) -> tuple[FloatArray, float]:
+            return _den_from_params(theta[:n], n), (float(theta[n]) if free_delay else delay0)
 
         def residual(theta: FloatArray) -> FloatArray:
-            den = _den_from_params(theta, self.n_poles)
-            _, yh = self._numerator_ls(den, ud, ya, ts)
-            return yh - ya
+            den_s, dly = unpack(theta)
+            try:
+                _, _, yh = self._project(den_s, ud, yd, dly, estimate_x0)
+            except (np.linalg.LinAlgError, ValueError):
+                return big
+            r = yh - yd
+            return r if np.all(np.isfinite(r)) else big
 
-        sol = least_squares(
-            residual,
-            theta0,
-            method="trf",
-            x_scale="jac",
-            max_nfev=self.max_iter,
-            xtol=1e-12,
-            ftol=1e-12,
-            gtol=1e-12,
-        )
-        self.den_ = _den_from_params(sol.x, self.n_poles)
-        self.num_, self.y_hat_ = self._numerator_ls(self.den_, ud, ya, ts)
+        lo, hi = self._bounds(free_delay)
+        best = None
+        for theta0 in self._starts(ud, yd, delay0):
+            x0 = np.concatenate([theta0, [delay0]]) if free_delay else theta0
+            x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+            sol = least_squares(
+                residual,
+                x0,
+                bounds=(lo, hi),
+                method="trf",
+                x_scale=1.0,
+                max_nfev=self.max_iter,
+                xtol=1e-12,
+                ftol=1e-12,
+                gtol=1e-12,
+            )
+            if best is None or sol.cost < best.cost:
+                best = sol
+        assert best is not None  # there are always the generic starts
+        den_s, dly = unpack(best.x)
+        beta, self.mode_coef_, yh = self._project(den_s, ud, yd, dly, estimate_x0)
+        # back from normalised time s' = sT: a_i ← a_i / T^i, b_j ← β_j T^(j − n)
+        self.den_ = den_s / ts ** np.arange(n + 1)
+        self.num_ = np.array([beta[j] * ts ** (j - n) for j in range(self.n_zeros, -1, -1)])
+        self.input_delay_s_ = dly * ts
         self.sample_period_s_ = ts
-        self.fit_percent_ = fit_percent(ya, self.y_hat_)
-        self.nrmse_ = nrmse(ya, self.y_hat_)
-        self.r2_ = r2(ya, self.y_hat_)
-        self.n_iter_ = int(sol.nfev)
+        self.y_hat_ = yh + y_trend
+        self.fit_percent_ = fit_percent(yd, yh)
+        self.nrmse_ = nrmse(yd, yh)
+        self.r2_ = r2(yd, yh)
+        y_zero = self._forced(ud, ts)
+        self.fit_percent_zero_initial_state_ = fit_percent(yd, y_zero)
+        self.n_iter_ = int(best.nfev)
+        self.warnings_ = self._check_poles(best.x[:n], hi[:n])
+        for message in self.warnings_:
+            warnings.warn(message, IdentificationWarning, stacklevel=2)
         return self
+
+    def _check_poles(self, theta: FloatArray, upper: FloatArray) -> list[str]:
+        out = []
+        nyquist = math.pi / self.sample_period_s_
+        fast = [p for p in self.poles_ if abs(p) > nyquist]
+        if fast:
+            listed = ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" for p in fast[:4])
+            out.append(
+                f"{len(fast)} pole(s) beyond the Nyquist frequency {nyquist:.4g} rad/s ({listed}): "
+                "the data cannot determine them; try fewer poles"
+            )
+        if np.any(theta >= upper - 1e-6):
+            out.append(
+                f"a pole reached the bound of {POLE_BOUND_NYQUIST:g}x the Nyquist frequency: "
+                "the model order is probably too high for these data"
+            )
+        return out
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "den_"):
             raise ConfigError("this estimator is not fitted yet: call fit() first")
 
-    def predict(self, u: npt.ArrayLike, *, sample_period_s: float) -> FloatArray:
-        """Simulated output for a new input (zero initial state)."""
+    def _forced(self, u_detrended: FloatArray, ts: float) -> FloatArray:
+        return simulate(self.num_, self.den_, u_detrended, ts, input_delay_s=self.input_delay_s_)
+
+    def predict(
+        self, u: npt.ArrayLike, *, sample_period_s: float, y: npt.ArrayLike | None = None
+    ) -> FloatArray:
+        """Simulated output for a new input.
+
+        The operating point removed in ``fit`` (``u_offset_``, ``y_offset_``) is applied.
+        With ``initial_state="estimate"`` and the measured ``y``, the initial state is
+        fitted to ``y`` by least squares (MATLAB ``compare``); otherwise it is zero.
+        """
         self._check_fitted()
-        ua = np.asarray(u, dtype=float).reshape(-1)
-        return simulate_tf(
-            self.num_,
-            self.den_,
-            delay_input(ua, self.input_delay_s, sample_period_s),
-            sample_period_s,
-        )
+        ts = as_positive(sample_period_s, "sample_period_s")
+        ua = as_vector(u, "u")
+        y_hat = self._forced(ua - self.u_offset_, ts)
+        if y is not None and self.initial_state == "estimate":
+            ya = as_vector(y, "y")
+            if ya.shape != ua.shape:
+                raise DataError(f"input and output differ in length ({ua.size} vs {ya.size})")
+            F = mode_basis(scaled_den(self.den_, ts), ua.size)
+            coef = np.linalg.lstsq(F, ya - self.y_offset_ - y_hat, rcond=None)[0]
+            y_hat = y_hat + F @ coef
+        return np.asarray(y_hat + self.y_offset_, dtype=float)
+
+    def score(self, u: npt.ArrayLike, y: npt.ArrayLike, *, sample_period_s: float) -> float:
+        """Fit % on new data (validation), with this estimator's ``initial_state``."""
+        return fit_percent(y, self.predict(u, sample_period_s=sample_period_s, y=y))
 
     @property
     def poles_(self) -> np.ndarray:
@@ -320,14 +529,19 @@ class TransferFunctionEstimator:
         return {
             "num": [float(v) for v in self.num_],
             "den": [float(v) for v in self.den_],
-            "input_delay_s": self.input_delay_s,
+            "input_delay_s": self.input_delay_s_,
             "fit_percent": self.fit_percent_,
+            "fit_percent_zero_initial_state": self.fit_percent_zero_initial_state_,
             "nrmse": self.nrmse_,
             "r2": self.r2_,
             "poles": [[float(p.real), float(p.imag)] for p in self.poles_],
             "n_poles": self.n_poles,
             "n_zeros": self.n_zeros,
             "sample_period_s": self.sample_period_s_,
+            "detrend": self.detrend,
+            "initial_state": self.initial_state,
+            "u_offset": self.u_offset_,
+            "y_offset": self.y_offset_,
         }
 
 
@@ -338,10 +552,17 @@ def tfest(
     n_poles: int,
     n_zeros: int = 0,
     *,
-    input_delay_s: float = 0.0,
+    input_delay_s: float | Literal["auto"] = 0.0,
     init: Literal["arx", "iv"] = "arx",
+    detrend: Detrend = "none",
+    initial_state: InitialState = "zero",
 ) -> TransferFunctionEstimator:
     """Shorthand: ``TransferFunctionEstimator(...).fit(u, y, sample_period_s=...)``."""
     return TransferFunctionEstimator(
-        n_poles=n_poles, n_zeros=n_zeros, input_delay_s=input_delay_s, init=init
+        n_poles=n_poles,
+        n_zeros=n_zeros,
+        input_delay_s=input_delay_s,
+        init=init,
+        detrend=detrend,
+        initial_state=initial_state,
     ).fit(u, y, sample_period_s=sample_period_s)
