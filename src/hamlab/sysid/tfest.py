@@ -64,6 +64,8 @@ DETRENDS: tuple[str, ...] = ("none", "mean", "linear")
 INITIAL_STATES: tuple[str, ...] = ("zero", "estimate")
 #: No fitted pole may be faster than this multiple of the Nyquist frequency π/T.
 POLE_BOUND_NYQUIST = 10.0
+#: Evaluations each start gets before the best one is refined.
+_SCOUT_NFEV = 40
 #: Pole magnitudes, in units of 1/T, below which the search does not go.
 _SLOWEST = 1e-7
 
@@ -424,23 +426,28 @@ class TransferFunctionEstimator:
             return r if np.all(np.isfinite(r)) else big
 
         lo, hi = self._bounds(free_delay)
-        best = None
-        for theta0 in self._starts(ud, yd, delay0):
-            x0 = np.concatenate([theta0, [delay0]]) if free_delay else theta0
-            x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
-            sol = least_squares(
+        def search(x0: FloatArray, budget: int) -> Any:
+            return least_squares(
                 residual,
-                x0,
+                np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)),
                 bounds=(lo, hi),
                 method="trf",
                 x_scale=1.0,
-                max_nfev=self.max_iter,
+                max_nfev=budget,
                 xtol=1e-12,
                 ftol=1e-12,
                 gtol=1e-12,
             )
+
+        # Every start gets a short search; only the most promising is refined to the end.
+        best = None
+        for theta0 in self._starts(ud, yd, delay0):
+            sol = search(np.concatenate([theta0, [delay0]]) if free_delay else theta0, _SCOUT_NFEV)
             if best is None or sol.cost < best.cost:
                 best = sol
+        assert best is not None  # there are always the generic starts
+        if best.status == 0:  # the scout ran out of evaluations
+            best = search(best.x, self.max_iter)
         assert best is not None  # there are always the generic starts
         den_s, dly = unpack(best.x)
         beta, self.mode_coef_, yh = self._project(den_s, ud, yd, dly, estimate_x0)
