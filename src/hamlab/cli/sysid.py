@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 import numpy as np
+
+from hamlab.sysid._checks import IdentificationWarning
 
 _OUT = click.option(
     "--out",
@@ -42,13 +48,27 @@ def _emit(data: dict[str, Any], as_json: bool, out: Path | None, name: str) -> N
 @click.option("--zeros", type=click.IntRange(min=0, max=7), default=0, show_default=True)
 @click.option(
     "--delay",
-    type=click.FloatRange(min=0.0),
-    default=0.0,
+    default="0",
     show_default=True,
-    metavar="S",
-    help="Known input delay.",
+    metavar="S|auto",
+    help="Input delay in seconds (fractions of a sample are exact), or 'auto' to estimate it.",
 )
 @click.option("--init", type=click.Choice(["arx", "iv"]), default="arx", show_default=True)
+@click.option(
+    "--detrend",
+    type=click.Choice(["none", "mean", "linear"]),
+    default="none",
+    show_default=True,
+    help="Remove each signal's mean (or a line) first: 'mean' for records taken around an "
+    "operating point; 'none' for records that start at rest at zero.",
+)
+@click.option(
+    "--initial-state",
+    type=click.Choice(["zero", "estimate"]),
+    default="zero",
+    show_default=True,
+    help="'estimate': fit the initial state by least squares (MATLAB compare's default).",
+)
 @click.option(
     "--nonlinear",
     type=click.Choice(["none", "hammerstein-wiener", "narx"]),
@@ -64,8 +84,10 @@ def identify(
     output_col: str,
     poles: int,
     zeros: int,
-    delay: float,
+    delay: str,
     init: str,
+    detrend: str,
+    initial_state: str,
     nonlinear: str,
     as_json: bool,
     out: Path | None,
@@ -75,35 +97,100 @@ def identify(
     from hamlab.sysid.data import read_timeseries
     from hamlab.sysid.nonlinear import NARX, HammersteinWiener
     from hamlab.sysid.plots import compare_plot
-    from hamlab.sysid.tfest import TransferFunctionEstimator
+    from hamlab.sysid.tfest import TransferFunctionEstimator, max_input_delay_s
 
     if zeros >= poles:
         raise ConfigError(f"--zeros {zeros}: a proper model needs fewer zeros than --poles {poles}")
     ts_data = read_timeseries(data, [input_col, output_col])
     u, y, ts = ts_data[input_col], ts_data[output_col], ts_data.sample_period_s
-    est = TransferFunctionEstimator(n_poles=poles, n_zeros=zeros, input_delay_s=delay, init=init)  # type: ignore[arg-type]
-    est.fit(u, y, sample_period_s=ts)
-    result: dict[str, Any] = {
-        **est.summary(),
-        "data": str(data),
-        "input": input_col,
-        "output": output_col,
-    }
-    curves = {"transfer function": (est.y_hat_, est.fit_percent_)}
-    if nonlinear != "none":
-        nl: Any = (
-            HammersteinWiener(n_poles=poles, n_zeros=zeros, input_delay_s=delay)
-            if nonlinear == "hammerstein-wiener"
-            else NARX(n_y=poles, n_u=max(zeros + 1, 2))
-        )
-        nl.fit(u, y, sample_period_s=ts)
-        result["nonlinear"] = nl.summary()
-        curves[nonlinear] = (nl.y_hat_, nl.fit_percent_)
+    limit = max_input_delay_s(u.size, ts, poles, zeros)
+    delay_s: float | str = _parse_delay(delay, limit, u.size, ts)
+    est = TransferFunctionEstimator(
+        n_poles=poles,
+        n_zeros=zeros,
+        input_delay_s=delay_s,  # type: ignore[arg-type]
+        init=init,  # type: ignore[arg-type]
+        detrend=detrend,  # type: ignore[arg-type]
+        initial_state=initial_state,  # type: ignore[arg-type]
+    )
+    with _collect_warnings() as notes:
+        if detrend == "none" and min(abs(float(u[0])), abs(float(y[0]))) > 0.5 * min(np.ptp(u), np.ptp(y)):
+            warnings.warn(
+                f"the record starts away from zero (u[0] = {u[0]:.4g}, y[0] = {y[0]:.4g}) and "
+                "--detrend is none: the model maps zero input to zero output; for data taken "
+                "around an operating point use --detrend mean",
+                IdentificationWarning,
+                stacklevel=1,
+            )
+        est.fit(u, y, sample_period_s=ts)
+        result: dict[str, Any] = {
+            **est.summary(),
+            "data": str(data),
+            "input": input_col,
+            "output": output_col,
+        }
+        curves = {"transfer function": (est.y_hat_, est.fit_percent_)}
+        if nonlinear != "none":
+            if nonlinear == "hammerstein-wiener":
+                nl: Any = HammersteinWiener(n_poles=poles, n_zeros=zeros, input_delay_s=est.input_delay_s_)
+            else:
+                steps = est.input_delay_s_ / ts
+                if abs(steps - round(steps)) > 1e-6:
+                    warnings.warn(
+                        f"--delay {est.input_delay_s_:g} s is not a whole number of samples "
+                        f"({steps:.3g}); NARX uses {round(steps)}",
+                        IdentificationWarning,
+                        stacklevel=1,
+                    )
+                # one sample of the hold plus the input delay in samples
+                nl = NARX(n_y=poles, n_u=max(zeros + 1, 2), delay=1 + round(steps))
+            nl.fit(u, y, sample_period_s=ts)
+            result["nonlinear"] = nl.summary()
+            curves[nonlinear] = (nl.y_hat_, nl.fit_percent_)
+    result["warnings"] = notes
     if out is not None:
         png = out / "compare.png"
         compare_plot(ts_data.time_s, y, curves, ylabel=output_col, path=png)
         result["png"] = str(png)
     _emit(result, as_json, out, "model")
+
+
+def _parse_delay(text: str, limit_s: float, n_samples: int, ts: float) -> float | str:
+    from hamlab.errors import ConfigError
+
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"--delay {text!r}: expected a number of seconds >= 0 or 'auto'") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"--delay {text!r}: expected a finite number of seconds >= 0 or 'auto'")
+    if value > limit_s:
+        raise ConfigError(
+            f"--delay {value:g} s is too long for this record: at most {limit_s:g} s "
+            f"({n_samples} samples of {ts:g} s, less what the model needs)"
+        )
+    return value
+
+
+@contextlib.contextmanager
+def _collect_warnings() -> Iterator[list[str]]:
+    """Identification warnings become ``hamlab: warning: ...`` lines on stderr (and the
+    JSON's ``warnings``); native libraries' stdout is diverted to stderr."""
+    from hamlab.sysid._checks import IdentificationWarning, native_stdout_to_stderr
+
+    notes: list[str] = []
+    with warnings.catch_warnings(record=True) as caught, native_stdout_to_stderr():
+        warnings.simplefilter("always", IdentificationWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # overflow in trial models: handled
+        yield notes
+    for w in caught:
+        if issubclass(w.category, IdentificationWarning):
+            text = str(w.message)
+            if text not in notes:
+                notes.append(text)
+                click.echo(f"hamlab: warning: {text}", err=True)
 
 
 @click.group()

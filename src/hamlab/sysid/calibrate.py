@@ -20,15 +20,17 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import ValidationError
 from scipy.optimize import least_squares
 
 from hamlab.control.open_loop import OpenLoop
-from hamlab.errors import ConfigError, HamlabError
+from hamlab.errors import ConfigError, DataError, HamlabError
 from hamlab.params.models import RigParams
 from hamlab.params.presets import merge_overrides
 from hamlab.plant.twin import TwinPlant
 from hamlab.sim.references import Step
 from hamlab.sim.simulator import LimitWarning, simulate
+from hamlab.sysid._checks import as_vector
 from hamlab.sysid.fit import fit_percent, nrmse
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,7 +62,15 @@ def with_fields(params: RigParams, values: dict[str, float]) -> RigParams:
         for part in parts[:-1]:
             node = node.setdefault(part, {})
         node[parts[-1]] = float(v)
-    return RigParams.model_validate(merge_overrides(params.model_dump(), tree))
+    try:
+        return RigParams.model_validate(merge_overrides(params.model_dump(), tree))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or ", ".join(values)
+        tried = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
+        raise ConfigError(
+            f"{tried}: rejected by the preset's rules ({where}: {first.get('msg', exc)})"
+        ) from None
 
 
 @dataclass
@@ -108,9 +118,16 @@ def calibrate_twin(
     """Fit ``fields`` of ``params`` so the twin's open-loop angle matches ``theta_rad``."""
     if not fields:
         raise ConfigError("calibration needs at least one parameter (e.g. joint.load_mass_kg)")
-    t = np.asarray(time_s, dtype=float)
-    u = np.asarray(command, dtype=float)
-    y = np.asarray(theta_rad, dtype=float)
+    repeated = sorted({f for f in fields if fields.count(f) > 1})
+    if repeated:
+        raise ConfigError(f"calibration parameter {repeated[0]!r} is given more than once: name each once")
+    t = as_vector(time_s, "time_s")
+    u = as_vector(command, "command")
+    y = as_vector(theta_rad, "theta_rad")
+    if not (t.size == u.size == y.size) or t.size < 3:
+        raise DataError(
+            f"time_s, command and theta_rad must have one equal length >= 3 ({t.size}, {u.size}, {y.size})"
+        )
     start = {f: get_field(params, f) for f in fields}
     x0 = np.log(np.array([start[f] for f in fields]))
 

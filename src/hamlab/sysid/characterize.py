@@ -24,6 +24,7 @@ M ẍ + C(ẋ) ẋ + K(x) x = F_c − M g.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -33,6 +34,7 @@ from scipy.interpolate import make_smoothing_spline
 from scipy.optimize import least_squares
 
 from hamlab.errors import ConfigError, DataError
+from hamlab.sysid._checks import IdentificationWarning, as_vector
 
 FloatArray = npt.NDArray[np.float64]
 StaticModel = Literal["chou-hannaford", "tondu-lopez", "tondu-lopez-threshold"]
@@ -190,12 +192,25 @@ def fit_hanging_steady(
     mass_kg: FloatArray, pressure_pa: FloatArray, displacement_m: FloatArray, phase: np.ndarray
 ) -> dict[str, PhaseFit]:
     """K(x) and F_c per pressure level from steady states, per phase (see module doc)."""
+    mass_kg = as_vector(mass_kg, "mass_kg")
+    pressure_pa = as_vector(pressure_pa, "pressure_pa")
+    displacement_m = as_vector(displacement_m, "displacement_m")
+    phase = np.asarray(phase).reshape(-1)
+    if not (mass_kg.size == pressure_pa.size == displacement_m.size == phase.size):
+        raise DataError(
+            "hanging steady states: mass_kg, pressure_pa, displacement_m and phase differ in length"
+        )
     out: dict[str, PhaseFit] = {}
     for ph in ("inflation", "deflation"):
         sel = phase == ph
         if not sel.any():
             continue
         m, p, x = mass_kg[sel], pressure_pa[sel], displacement_m[sel]
+        if not np.any(np.abs(x) > 1e-9):
+            raise DataError(
+                f"hanging steady states, {ph}: every displacement_m is zero; the stiffness needs "
+                "displaced masses (is the column in metres and filled?)"
+            )
         levels = np.unique(np.round(p, 3))
         if x.size < levels.size + 3:
             raise DataError(
@@ -242,6 +257,10 @@ def fit_hanging_transient(
             raise DataError(f"hanging transient test {tid:g}: {t.size} samples; need at least 10")
         if np.any(np.diff(t) <= 0):
             raise DataError(f"hanging transient test {tid:g}: time_s must increase strictly")
+        if not np.any(np.abs(x - x[0]) > 1e-12):
+            raise DataError(
+                f"hanging transient test {tid:g}: displacement_m never changes; a transient needs motion"
+            )
         spline = make_smoothing_spline(t, x)
         v = spline.derivative(1)(t)
         a = spline.derivative(2)(t)
@@ -258,13 +277,34 @@ def fit_hanging_transient(
         if not chunks:
             continue
         data = np.vstack(chunks)
-        coef, *_ = np.linalg.lstsq(data[:, :3], data[:, 3], rcond=None)
-        pred = data[:, :3] @ coef
-        sst = float(np.sum((data[:, 3] - data[:, 3].mean()) ** 2))
+        if data.shape[0] < 4:
+            raise DataError(f"hanging transients, {name}: {data.shape[0]} moving samples; need at least 4")
+        X, rhs = data[:, :3], data[:, 3]
+        coef, *_ = np.linalg.lstsq(X, rhs, rcond=None)
+        pred = X @ coef
+        sst = float(np.sum((rhs - rhs.mean()) ** 2))
+        # Standard errors: σ² (XᵀX)⁻¹, σ² the residual variance (white-residual assumption).
+        sigma2 = float(np.sum((rhs - pred) ** 2)) / max(X.shape[0] - 3, 1)
+        try:
+            cov = sigma2 * np.linalg.inv(X.T @ X)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            se = np.full(3, math.inf)
         out[name] = {
             "b0_n_s_per_m": float(coef[0]),
             "b1_n_s2_per_m2": float(coef[1]),
             "b2_n_s3_per_m3": float(coef[2]),
-            "r2": 1.0 - float(np.sum((data[:, 3] - pred) ** 2)) / sst if sst > 0 else 1.0,
+            "b0_std_error": float(se[0]),
+            "b1_std_error": float(se[1]),
+            "b2_std_error": float(se[2]),
+            "r2": 1.0 - float(np.sum((rhs - pred) ** 2)) / sst if sst > 0 else 1.0,
         }
+        if not (se[2] < 0.5 * abs(coef[2])):
+            warnings.warn(
+                f"hanging transients, {name}: b2 = {coef[2]:.4g} ± {se[2]:.2g} N s³/m³ is not "
+                "determined by these transients (standard error above half its value); "
+                "faster transients or more tests are needed",
+                IdentificationWarning,
+                stacklevel=2,
+            )
     return out

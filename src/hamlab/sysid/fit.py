@@ -11,11 +11,12 @@ import numpy as np
 import numpy.typing as npt
 
 from hamlab.errors import DataError
+from hamlab.sysid._checks import as_vector
 
 
 def _pair(y: npt.ArrayLike, y_hat: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    a = np.asarray(y, dtype=float).reshape(-1)
-    b = np.asarray(y_hat, dtype=float).reshape(-1)
+    a = as_vector(y, "y")
+    b = as_vector(y_hat, "y_hat")
     if a.shape != b.shape:
         raise DataError(f"measured and simulated outputs differ in length ({a.size} vs {b.size})")
     if a.size < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):

@@ -15,20 +15,22 @@ prediction horizon), so the number compares directly with :mod:`hamlab.sysid.tfe
 from __future__ import annotations
 
 import itertools
+import math
+import warnings
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from hamlab.errors import ConfigError
+from hamlab.errors import ConfigError, DataError
+from hamlab.sysid._checks import IdentificationWarning, as_positive, as_vector
 from hamlab.sysid.fit import fit_percent, nrmse, r2
 from hamlab.sysid.tfest import (
     TransferFunctionEstimator,
     _check_io,
     _den_from_params,
     _params_from_poles,
-    delay_input,
     simulate_tf,
 )
 
@@ -86,7 +88,7 @@ class HammersteinWiener:
 
     def _simulate_scaled(self, theta: FloatArray, us: FloatArray, ts: float) -> FloatArray:
         cin, cout, den, num = self._unpack(theta)
-        x = simulate_tf(num, den, _poly(us, cin), ts)
+        x = simulate_tf(num, den, _poly(us, cin), ts, input_delay_s=self.input_delay_s)
         return _poly(x, cout)
 
     def fit(self, u: npt.ArrayLike, y: npt.ArrayLike, *, sample_period_s: float) -> HammersteinWiener:
@@ -94,17 +96,25 @@ class HammersteinWiener:
             raise ConfigError(f"input_degree = {self.input_degree!r} must be an integer >= 1")
         if not (isinstance(self.output_degree, int) and self.output_degree >= 1):
             raise ConfigError(f"output_degree = {self.output_degree!r} must be an integer >= 1")
-        ts = float(sample_period_s)
-        ua, ya = _check_io(u, y, ts, min_samples=8 * (self.n_poles + self.input_degree + self.output_degree))
-        ud = delay_input(ua, self.input_delay_s, ts)
+        ts = as_positive(sample_period_s, "sample_period_s")
+        d = self.input_delay_s
+        if isinstance(d, bool) or not isinstance(d, int | float) or not (math.isfinite(d) and d >= 0):
+            raise ConfigError(f"input_delay_s = {d!r}: expected a number of seconds >= 0")
+        need = 8 * (self.n_poles + self.input_degree + self.output_degree)
+        ua, ya = _check_io(u, y, ts, min_samples=need)
+        if d > (ua.size - need) * ts:
+            raise ConfigError(
+                f"input_delay_s = {d!r} s is too long for this record: at most {(ua.size - need) * ts:g} s"
+            )
+        ud = ua
         # Scaled, not centred: the model maps zero input to zero output, as the data must.
         self.u_center_, self.u_scale_ = 0.0, float(np.max(np.abs(ud))) or 1.0
         self.y_center_, self.y_scale_ = 0.0, float(np.max(np.abs(ya))) or 1.0
         us = (ud - self.u_center_) / self.u_scale_
         ys = (ya - self.y_center_) / self.y_scale_
-        lin = TransferFunctionEstimator(n_poles=self.n_poles, n_zeros=self.n_zeros).fit(
-            us, ys, sample_period_s=ts
-        )
+        lin = TransferFunctionEstimator(
+            n_poles=self.n_poles, n_zeros=self.n_zeros, input_delay_s=self.input_delay_s
+        ).fit(us, ys, sample_period_s=ts)
         self.linear_ = lin
         theta0 = np.concatenate(
             [
@@ -131,7 +141,7 @@ class HammersteinWiener:
     def predict(self, u: npt.ArrayLike, *, sample_period_s: float) -> FloatArray:
         if not hasattr(self, "theta_"):
             raise ConfigError("this estimator is not fitted yet: call fit() first")
-        ud = delay_input(np.asarray(u, dtype=float).reshape(-1), self.input_delay_s, sample_period_s)
+        ud = as_vector(u, "u")
         us = (ud - self.u_center_) / self.u_scale_
         return self.y_center_ + self.y_scale_ * self._simulate_scaled(self.theta_, us, sample_period_s)
 
@@ -191,34 +201,60 @@ class NARX:
                 raise ConfigError(f"NARX {name} = {v!r} must be an integer >= 1")
         if not (isinstance(self.delay, int) and self.delay >= 0):
             raise ConfigError(f"NARX delay = {self.delay!r} must be an integer >= 0")
-        ua, ya = _check_io(u, y, sample_period_s, min_samples=10 * len(self._terms()))
+        need = 10 * len(self._terms())
+        ua, ya = _check_io(u, y, sample_period_s, min_samples=need)
+        if self.delay + self.n_u - 1 > ua.size - need:
+            raise ConfigError(
+                f"NARX delay = {self.delay!r} samples is too long for this record of {ua.size} samples: "
+                f"at most {max(ua.size - need - self.n_u + 1, 0)}"
+            )
         self.u_center_, self.u_scale_ = float(np.mean(ua)), float(np.std(ua)) or 1.0
         self.y_center_, self.y_scale_ = float(np.mean(ya)), float(np.std(ya)) or 1.0
         us = (ua - self.u_center_) / self.u_scale_
         ys = (ya - self.y_center_) / self.y_scale_
         lags, k0 = self._lag_matrix(us, ys)
         self.coef_, *_ = np.linalg.lstsq(self._regressors(lags), ys[k0:], rcond=None)
-        self.y_hat_ = self.predict(ua, sample_period_s=sample_period_s, y0=ya)
-        if np.all(np.isfinite(self.y_hat_)):
+        self.y_hat_, diverged = self._free_run(ua, ya)
+        if diverged is None:
             self.fit_percent_ = fit_percent(ya, self.y_hat_)
             self.nrmse_ = nrmse(ya, self.y_hat_)
             self.r2_ = r2(ya, self.y_hat_)
         else:  # the one-step model is unstable in free run: report it, do not fail
             self.fit_percent_, self.nrmse_, self.r2_ = -np.inf, np.inf, -np.inf
+            warnings.warn(
+                f"the NARX model's free run diverges on the estimation data at sample {diverged} "
+                f"of {ua.size}: its fit is reported as -inf; try a lower degree or fewer lags",
+                IdentificationWarning,
+                stacklevel=2,
+            )
         return self
 
     def predict(
         self, u: npt.ArrayLike, *, sample_period_s: float, y0: npt.ArrayLike | None = None
     ) -> FloatArray:
-        """Free-run simulation; the first lags come from ``y0`` (or the output's centre)."""
+        """Free-run simulation; the first lags come from ``y0`` (or the output's centre).
+
+        Raises :class:`~hamlab.errors.DataError` if the free run diverges (|ŷ| beyond 10⁶
+        standard deviations of the estimation output): a NaN tail would only hide it.
+        """
         if not hasattr(self, "coef_"):
             raise ConfigError("this estimator is not fitted yet: call fit() first")
-        us = (np.asarray(u, dtype=float).reshape(-1) - self.u_center_) / self.u_scale_
+        y_hat, diverged = self._free_run(as_vector(u, "u"), None if y0 is None else as_vector(y0, "y0"))
+        if diverged is not None:
+            raise DataError(
+                f"the NARX model's free run diverges on this input at sample {diverged} of {y_hat.size}: "
+                "the model is unstable here (try a lower degree or fewer lags)"
+            )
+        return y_hat
+
+    def _free_run(self, u: FloatArray, y0: FloatArray | None) -> tuple[FloatArray, int | None]:
+        us = (u - self.u_center_) / self.u_scale_
         k0 = max(self.n_y, self.delay + self.n_u - 1)
         ys = np.zeros(us.size)
         if y0 is not None:
-            ys[:k0] = (np.asarray(y0, dtype=float)[:k0] - self.y_center_) / self.y_scale_
+            ys[:k0] = (y0[:k0] - self.y_center_) / self.y_scale_
         terms = self._terms()
+        diverged: int | None = None
         for k in range(k0, us.size):
             lag = np.concatenate(
                 [
@@ -226,12 +262,14 @@ class NARX:
                     us[k - self.delay - self.n_u + 1 : k - self.delay + 1][::-1],
                 ]
             )
-            phi = np.array([np.prod(lag[list(t)]) if t else 1.0 for t in terms])
-            ys[k] = float(phi @ self.coef_)
+            with np.errstate(over="ignore", invalid="ignore"):
+                phi = np.array([np.prod(lag[list(t)]) if t else 1.0 for t in terms])
+                ys[k] = float(phi @ self.coef_)
             if not np.isfinite(ys[k]) or abs(ys[k]) > 1e6:
                 ys[k:] = np.nan  # the free run diverged
+                diverged = k
                 break
-        return self.y_center_ + self.y_scale_ * ys
+        return self.y_center_ + self.y_scale_ * ys, diverged
 
     def summary(self) -> dict[str, Any]:
         return {

@@ -426,6 +426,7 @@ class TransferFunctionEstimator:
             return r if np.all(np.isfinite(r)) else big
 
         lo, hi = self._bounds(free_delay)
+
         def search(x0: FloatArray, budget: int) -> Any:
             return least_squares(
                 residual,
