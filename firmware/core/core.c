@@ -233,6 +233,7 @@ static void handle_frame(core_t *c, const proto_frame_t *f, uint32_t now_us)
         c->configured = 1;
         c->period_us = 1000000UL / k.sample_rate_hz;
         c->telemetry_count = 0;
+        c->have_sample = 0; /* samples so far used the old channels: ARM waits for a new one */
         send_ack(c, f);
         break;
     }
