@@ -198,6 +198,7 @@ class SerialLink:
     # -- the session ---------------------------------------------------------------------
     def hello(self) -> HelloReply:
         """Start a session (the device disarms); check the protocol version."""
+        self.stream.write(b"\x00")  # ends whatever partial frame the device holds
         reply = self.request(Hello())
         if not isinstance(reply, HelloReply):  # pragma: no cover - _await_reply guarantees it
             raise HardwareError(f"HELLO answered with {reply!r}")
