@@ -369,5 +369,9 @@ def test_cli_emulate_prints_a_port_that_answers_hello() -> None:
                 assert lk.hello().board == P.Board.EMULATOR
         finally:
             proc.terminate()
-            proc.wait(timeout=10)
-    assert proc.returncode == 0
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0  # SIGTERM ends it cleanly

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import signal
-import threading
-import types
+import time
 
 import click
 
@@ -29,21 +28,19 @@ def emulate(preset: str, print_port: bool) -> None:
     from hamlab.rig.emulator import Emulator
 
     params = load_preset(preset)
-    done = threading.Event()
-
-    def _stop(_sig: int, _frame: types.FrameType | None) -> None:
-        done.set()
-
-    previous = signal.signal(signal.SIGTERM, _stop)
-    with Emulator(params) as emu:
-        if print_port:
-            click.echo(emu.port)
-        else:
-            click.echo(f"hamlab rig emulator (preset {preset}) on {emu.port}; Ctrl-C to stop")
-        try:
-            while not done.wait(0.2):
+    # SIGTERM ends the run like Ctrl-C. (Not an Event set from the handler: Event.set()
+    # in a signal handler can deadlock against the main thread's own Event.wait().)
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        with Emulator(params) as emu:
+            if print_port:
+                click.echo(emu.port)
+            else:
+                click.echo(f"hamlab rig emulator (preset {preset}) on {emu.port}; Ctrl-C to stop")
+            while True:
+                time.sleep(0.2)
                 emu.snapshot()  # surfaces a failure of the device thread as an error
-        except KeyboardInterrupt:
-            pass
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
