@@ -7,10 +7,10 @@ the actuator voltage, and its serial port is a pty, so a host client opens the p
 path exactly as it opens the board's USB serial port. The plant advances in real time,
 by the wall-clock time between samples.
 
-Examples
---------
->>> with Emulator() as emu:  # doctest: +SKIP
-...     print(emu.port)  # /dev/pts/N: open it with SerialLink.open()
+Example (real time, so not a doctest)::
+
+    with Emulator() as emu:
+        print(emu.port)  # /dev/pts/N: open it with SerialLink.open()
 """
 
 from __future__ import annotations

@@ -9,14 +9,14 @@ instead, the device's own 50 ms watchdog stops the actuator).
 Real ports are opened with pyserial (``pip install hamlab[serial]``); any object with
 ``read(size, timeout_s)``, ``write`` and ``close`` (:class:`ByteStream`) works too.
 
-Examples
---------
->>> with SerialLink.open("/dev/ttyACM0") as link:  # doctest: +SKIP
-...     link.hello()
-...     link.configure(Config(sample_rate_hz=200, watchdog_ms=50))
-...     link.arm()
-...     link.command(0.2)
-...     telemetry = link.read_telemetry(timeout_s=0.1)
+Example (needs a board or ``hamlab rig emulate``, so not a doctest)::
+
+    with SerialLink.open("/dev/ttyACM0") as link:
+        link.hello()
+        link.configure(Config(sample_rate_hz=200, watchdog_ms=50))
+        link.arm()
+        link.command(0.2)
+        telemetry = link.read_telemetry(timeout_s=0.1)
 """
 
 from __future__ import annotations
