@@ -11,7 +11,9 @@ import pytest
 from hamlab import ConfigError, load_preset
 from hamlab.params import DampingPolynomial, RigParams, available_presets
 from hamlab.plant import ThesisPlant
-from hamlab.units import INCH_M, LBF_PER_IN_TO_N_PER_M
+
+INCH_M = 0.0254  # the thesis rig was designed in inches and pounds-force
+LBF_PER_IN_TO_N_PER_M = 4.4482216152605 / INCH_M
 
 
 def test_thesis_numbers_and_derived_quantities(rig: RigParams) -> None:

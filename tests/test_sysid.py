@@ -21,7 +21,9 @@ from hamlab.sysid.data import read_table, read_timeseries
 from hamlab.sysid.fit import fit_percent, nrmse, r2
 from hamlab.sysid.nonlinear import NARX, HammersteinWiener
 from hamlab.sysid.tfest import simulate_tf, tfest
-from hamlab.units import INCH_M, LBF_PER_IN_TO_N_PER_M
+
+INCH_M = 0.0254  # the thesis rig was designed in inches and pounds-force
+LBF_PER_IN_TO_N_PER_M = 4.4482216152605 / INCH_M
 
 NUM, DEN = [2.8828], [1.0, 0.9634, 3.3839]  # the thesis's G(s), eq. (5.1)
 

@@ -177,6 +177,15 @@ class Controller:
         return np.asarray([self._state[i] for i in self.diagnostic_index], dtype=np.float64)
 
     # -- the law ------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Compile the law (or load it from numba's on-disk cache) now, on scratch copies,
+        so that a rig's first sample is not late by the compile time. Changes nothing."""
+        if self.compiled:
+            from hamlab.control.signals import N_REFERENCE, N_SIGNALS
+
+            m = np.zeros(N_SIGNALS)
+            self.law(self._params, self._state, m, np.zeros(N_REFERENCE), self.sample_period_s)
+
     @property
     def compiled(self) -> bool:
         """Whether the law is a numba core (else the controller runs in plain Python)."""

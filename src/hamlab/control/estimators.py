@@ -70,6 +70,10 @@ class Estimator:
         self.q[Q_DT] = float(dt_s)
         self.q[Q_ALPHA] = 1.0 - math.exp(-self.q[Q_OMEGA_C] * float(dt_s))
 
+    def warm_up(self) -> None:
+        """Compile the core now on scratch copies (see :meth:`Controller.warm_up`)."""
+        estimate(self.q, self.state.copy(), np.zeros(N_SIGNALS), 1e-3, np.empty(N_SIGNALS))
+
     def estimate(self, reading: FloatArray, dt_s: float) -> FloatArray:
         """The controller's measurement vector for this reading (a new array)."""
         out = np.empty(N_SIGNALS)

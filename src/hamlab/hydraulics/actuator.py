@@ -10,7 +10,6 @@ the speed never reverses under load: it stalls at zero.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from hamlab._jit import jit
 
@@ -50,29 +49,3 @@ def duty_budget_update(
     if duty_cycle >= 1.0:
         return remaining_s
     return min(remaining_s + duty_cycle / (1.0 - duty_cycle) * dt_s, capacity_s)
-
-
-@dataclass
-class DutyBudget:
-    """The 20 % duty cycle as a thermal budget (seconds of running left).
-
-    Running drains it at 1 s/s; resting refills it at d/(1 − d) s/s, up to d · period.
-    """
-
-    duty_cycle: float
-    period_s: float
-    remaining_s: float = math.nan
-
-    def __post_init__(self) -> None:
-        if math.isnan(self.remaining_s):
-            self.remaining_s = self.capacity_s
-
-    @property
-    def capacity_s(self) -> float:
-        return self.duty_cycle * self.period_s
-
-    def update(self, running: bool, dt_s: float) -> float:
-        self.remaining_s = float(
-            duty_budget_update(self.remaining_s, running, dt_s, self.duty_cycle, self.capacity_s)
-        )
-        return self.remaining_s

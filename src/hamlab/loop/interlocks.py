@@ -324,6 +324,13 @@ class Interlocks:
             command_out(self.limits, self.state, float(command), measurement, float(t_s), float(dt_s))
         )
 
+    def warm_up(self) -> None:
+        """Compile the checks now on scratch copies (see :meth:`Controller.warm_up`)."""
+        m = np.zeros(5)
+        st = self.state.copy()
+        check_measurement(self.limits, st, m, 0.0)
+        command_out(self.limits, st, 0.0, m, 0.0, 1e-3)
+
     def trip_external(self, t_s: float) -> None:
         """Latch a trip from outside the loop (an e-stop); the next sample is safe."""
         latch(self.state, TRIP_EXTERNAL, float(t_s), math.nan, math.nan)

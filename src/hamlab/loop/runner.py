@@ -118,6 +118,11 @@ def run_loop(
     true return ends the loop (live sources, e-stops).
     """
     nominal = controller.sample_period_s
+    # Compile (or load) every numba part before the first sample, not during it.
+    for part in (controller, estimator, interlocks):
+        warm = getattr(part, "warm_up", None)
+        if warm is not None:
+            warm()
     t_prev: float | None = None
     k = 0
     t = math.nan
