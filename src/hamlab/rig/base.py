@@ -51,8 +51,16 @@ class Rig(abc.ABC):
     #: Backend name ("sim", "nidaqmx", "serial").
     kind: str = "rig"
 
-    def __init__(self, params: RigParams, *, plant_kind: str, input_unit: str,
-                 input_limits: tuple[float, float], measured: tuple[str, ...], rate_hz: float) -> None:  # fmt: skip
+    def __init__(
+        self,
+        params: RigParams,
+        *,
+        plant_kind: str,
+        input_unit: str,
+        input_limits: tuple[float, float],
+        measured: tuple[str, ...],
+        rate_hz: float,
+    ) -> None:
         self.params = params
         #: Which model the rig is ("twin": the actuator's voltage drives it; "thesis": U).
         self.plant_kind = plant_kind
@@ -75,13 +83,13 @@ class Rig(abc.ABC):
     @abc.abstractmethod
     def _write(self, command: float) -> None: ...
 
-    def _activate(self) -> None:
+    def _activate(self) -> None:  # noqa: B027 (optional hook)
         """Enable the output (default: nothing beyond the first write)."""
 
-    def _deactivate(self) -> None:
+    def _deactivate(self) -> None:  # noqa: B027 (optional hook)
         """Disable the output after the safe command (default: nothing)."""
 
-    def _close(self) -> None:
+    def _close(self) -> None:  # noqa: B027 (optional hook)
         """Release the hardware (default: nothing)."""
 
     def safe_command(self) -> float:
