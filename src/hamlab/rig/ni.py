@@ -156,8 +156,9 @@ class NiDaqRig(Rig):
             v = elbow.volts(angle)
             if not elbow.min_v <= v <= elbow.max_v:
                 raise ConfigError(
-                    f"rig file {rig_file.name!r}: nidaqmx.elbow: the joint limit {math.degrees(angle):.1f} deg reads "
-                    f"{v:.3f} V, outside [min_v, max_v] = [{elbow.min_v}, {elbow.max_v}] "
+                    f"rig file {rig_file.name!r}: nidaqmx.elbow: the joint limit "
+                    f"{math.degrees(angle):.1f} deg reads {v:.3f} V, outside "
+                    f"[min_v, max_v] = [{elbow.min_v}, {elbow.max_v}] "
                     "(check mid_v, volts_per_rad and sign)"
                 )
 
