@@ -25,6 +25,8 @@ def _jsonable(obj: Any) -> Any:
         return {k: _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", None) == 0:
+        return _jsonable(obj.item())  # a NumPy scalar (np.bool_, np.float64, ...)
     return obj
 
 

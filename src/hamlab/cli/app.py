@@ -72,7 +72,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     try:
-        cli.main(args=argv, prog_name="hamlab", standalone_mode=False)
+        # Outside standalone mode click returns a command's ``Exit`` code instead of raising.
+        code = cli.main(args=argv, prog_name="hamlab", standalone_mode=False)
+        if isinstance(code, int) and not isinstance(code, bool):
+            return code
     except click.exceptions.Exit as exc:
         return int(exc.exit_code)
     except click.exceptions.Abort:

@@ -1,18 +1,24 @@
-"""``hamlab rig``: the microcontroller backend's tools (``hamlab rig emulate``)."""
+"""``hamlab rig``: run the rig (``run``, ``check``, ``zero``, ``wiring``) and the
+microcontroller's emulator (``emulate``)."""
 
 from __future__ import annotations
 
+import math
 import signal
+import sys
 import time
+from pathlib import Path
+from typing import Any
 
 import click
 
-from hamlab.cli._common import PRESET_OPTION
+from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PRESET_OPTION, dump_json
+from hamlab.cli.rig_wiring import wiring
 
 
 @click.group()
 def rig() -> None:
-    """The rig's microcontroller: firmware emulator."""
+    """The real rig: runs, pre-flight checks, zeroing, wiring; the firmware emulator."""
 
 
 @rig.command()
@@ -44,3 +50,240 @@ def emulate(preset: str, print_port: bool) -> None:
         pass
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+# -- running the rig (backends behind one interface) -------------------------------------
+
+_BACKEND = click.option(
+    "--backend",
+    default="sim",
+    show_default=True,
+    metavar="sim|nidaqmx|serial:PORT",
+    help="sim: the rig twin in wall-clock time (no hardware); nidaqmx: the USB-6221 as the "
+    "rig file wires it; serial:PORT: the rig's microcontroller (or `hamlab rig emulate`).",
+)
+_RIG_FILE = click.option(
+    "--rig-file",
+    default="thesis-usb6221",
+    show_default=True,
+    metavar="NAME|RIG.toml",
+    help="The NI wiring (nidaqmx backend).",
+)
+_SIM_PLANT = click.option(
+    "--plant",
+    type=click.Choice(["twin", "thesis"]),
+    default="twin",
+    show_default=True,
+    help="What the sim backend simulates.",
+)
+
+
+def _make_rig(backend: str, rig_file: str, preset: str, plant: str, faults: tuple[str, ...] = ()) -> Any:
+    """The rig a --backend names (one line for a bad name, a missing driver, bad wiring)."""
+    from hamlab.errors import ConfigError
+    from hamlab.params.presets import load_preset
+
+    if faults and backend != "sim":
+        raise click.BadParameter("faults are injected on the sim backend only", param_hint="'--fault'")
+    if backend == "sim":
+        from hamlab.rig.simulated import Fault, SimulatedRig
+
+        return SimulatedRig(load_preset(preset), plant=plant, faults=tuple(Fault.parse(f) for f in faults))
+    if backend == "nidaqmx":
+        from hamlab.rig.ni import NiDaqRig
+
+        return NiDaqRig.from_file(rig_file)
+    if backend.startswith("serial:") and len(backend) > len("serial:"):
+        try:
+            from hamlab.rig.serial_rig import SerialRig  # type: ignore[import-not-found, unused-ignore]
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise ConfigError(
+                f"the serial backend needs pyserial: pip install 'hamlab[serial]' ({exc})"
+            ) from None
+        return SerialRig(backend.removeprefix("serial:"), load_preset(preset))
+    raise click.BadParameter(f"{backend!r}: expected sim, nidaqmx or serial:PORT", param_hint="'--backend'")
+
+
+@rig.command("run")
+@click.argument("protocol", metavar="PROTOCOL|FILE.toml")
+@_BACKEND
+@_RIG_FILE
+@PRESET_OPTION
+@_SIM_PLANT
+@click.option("--controller", type=CONTROLLER_CHOICE, default="backstepping", show_default=True)
+@click.option(
+    "--rate",
+    type=click.FloatRange(1.0, 5000.0),
+    default=None,
+    metavar="HZ",
+    help="Loop rate [default: the backend's: 1 kHz simulated, the rig file's on NI].",
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(0.0, 1e4, min_open=True),
+    default=None,
+    metavar="S",
+    help="Run length [default: the protocol's].",
+)
+@click.option(
+    "--fault",
+    "faults",
+    multiple=True,
+    metavar="KIND@T_S",
+    help="Inject a fault on the sim backend (repeatable): sensor-dropout, stuck-sensor, "
+    "sensor-spike, actuator-stall, leak, overpressure, loop-stall, disconnect.",
+)
+@click.option("--realtime", is_flag=True, help="Ask for real-time priority and locked memory.")
+@click.option(
+    "--watchdog",
+    "watchdog_ms",
+    type=click.FloatRange(1.0, 10_000.0),
+    default=None,
+    metavar="MS",
+    help="Trip when no sample completes for this long [default: 5 periods, at least 20 ms].",
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="The run directory [default: runs/rig-<UTC time>].",
+)
+@JSON_OPTION
+def run_cmd(
+    protocol: str,
+    backend: str,
+    rig_file: str,
+    preset: str,
+    plant: str,
+    controller: str,
+    rate: float | None,
+    duration: float | None,
+    faults: tuple[str, ...],
+    realtime: bool,
+    watchdog_ms: float | None,
+    out: Path | None,
+    as_json: bool,
+) -> None:
+    """Run a protocol on the rig, at a fixed rate, safely, recording as it goes.
+
+    Exits 0 when the run completes, 3 when it ends in a safety trip (the JSON is printed
+    either way), 1 on errors. Ctrl-C is the keyboard e-stop.
+    """
+    from datetime import UTC, datetime
+
+    from hamlab.control.registry import make_controller
+    from hamlab.experiments.protocols import load_protocol
+    from hamlab.rig.runner import RigSession, RunnerSettings
+
+    proto = load_protocol(protocol)
+    runs = proto.runs()
+    if len(runs) != 1:
+        raise click.BadParameter(
+            f"{proto.name!r} is a sweep; a rig run takes one reference", param_hint="PROTOCOL"
+        )
+    label, reference = runs[0]
+    the_rig = _make_rig(backend, rig_file, preset, plant, faults)
+    if out is None:
+        out = Path("runs") / f"rig-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S%f')}"
+    ctrl = make_controller(controller, the_rig.params, the_rig.plant_kind)
+    start = {
+        "protocol": proto.model_dump(),
+        "run": label,
+        "backend_option": backend,
+        "faults": list(faults),
+        "argv": sys.argv,
+    }
+    with the_rig:
+        session = RigSession(
+            the_rig,
+            ctrl,
+            reference,
+            duration_s=duration if duration is not None else proto.duration_s,
+            rate_hz=rate,
+            out=out,
+            start_document=start,
+            settings=RunnerSettings(
+                realtime_priority=realtime, watchdog_s=None if watchdog_ms is None else watchdog_ms / 1e3
+            ),
+            transient_s=min(proto.transient_s, 0.5 * (duration or proto.duration_s)),
+        )
+        result = session.run()
+    summary = result.summary()
+    if as_json:
+        click.echo(dump_json(summary))
+    else:
+        m = result.metrics
+        click.echo(f"{ctrl.name} on the {backend} rig ({the_rig.plant_kind}), {reference.describe()}")
+        if m.get("max_error_deg") is not None:
+            click.echo(
+                f"  max error {m['max_error_deg']:.3f}°, RMS {m['rms_error_deg']:.3f}° (measured angle)"
+            )
+        t = result.timing
+        click.echo(
+            f"  {t['samples']} samples at {t['rate_hz']:g} Hz: lateness p99 {t['lateness_p99_ms']:.3f} ms, "
+            f"{t['missed_deadlines']} missed deadlines, compute p99 {t['compute_p99_ms']:.3f} ms"
+        )
+        click.echo(f"  wrote {result.out} ({result.rows_logged} rows)")
+    if result.trip is not None:  # the runner printed it as it happened
+        raise click.exceptions.Exit(3)
+
+
+@rig.command("check")
+@_BACKEND
+@_RIG_FILE
+@PRESET_OPTION
+@_SIM_PLANT
+@JSON_OPTION
+def check_cmd(backend: str, rig_file: str, preset: str, plant: str, as_json: bool) -> None:
+    """Pre-flight checks: readings plausible and inside the limits, not frozen, and the
+    actuator answering a small test pulse in the right direction. Exits 1 if one fails."""
+    from hamlab.rig.runner import preflight
+
+    the_rig = _make_rig(backend, rig_file, preset, plant)
+    with the_rig:
+        checks = preflight(the_rig)
+    ok = all(passed for _, passed, _ in checks)
+    if as_json:
+        click.echo(
+            dump_json({"ok": ok, "checks": [{"check": c, "passed": p, "detail": d} for c, p, d in checks]})
+        )
+    else:
+        for c, p, d in checks:
+            click.echo(f"  {'ok  ' if p else 'FAIL'} {c}: {d}")
+    if not ok:
+        raise click.exceptions.Exit(1)
+
+
+@rig.command("zero")
+@_BACKEND
+@_RIG_FILE
+@PRESET_OPTION
+@_SIM_PLANT
+@JSON_OPTION
+def zero_cmd(backend: str, rig_file: str, preset: str, plant: str, as_json: bool) -> None:
+    """Record the potentiometer's offset with the arm at the 45° mid position (where the
+    rig starts): the mean of 200 readings at rest, and, on the NI backend, the mid_v to
+    put in the rig file."""
+    from hamlab.rig.runner import zero_offset_rad
+
+    the_rig = _make_rig(backend, rig_file, preset, plant)
+    the_rig.configure()
+    try:
+        offset = zero_offset_rad(the_rig)
+    finally:
+        the_rig.close()
+    data: dict[str, Any] = {"offset_rad": offset, "offset_deg": math.degrees(offset)}
+    rf = getattr(the_rig, "rig_file", None)
+    if rf is not None:
+        e = rf.nidaqmx.elbow
+        data["mid_v"] = e.mid_v + e.sign * offset * e.volts_per_rad
+    if as_json:
+        click.echo(dump_json(data))
+        return
+    click.echo(f"  angle reading at rest: {data['offset_deg']:+.4f}° from the mid position")
+    if "mid_v" in data:
+        click.echo(f"  set [nidaqmx.elbow] mid_v = {data['mid_v']:.6f} in the rig file")
+
+
+rig.add_command(wiring)

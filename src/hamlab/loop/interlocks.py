@@ -46,8 +46,9 @@ FloatArray = npt.NDArray[np.float64]
     L_DUTY_THRESHOLD,
     L_SAFE_MODE,
     L_ENABLED,
-) = range(17)
-N_LIMITS = 17
+    L_PERIOD,
+) = range(18)
+N_LIMITS = 18
 # State vector.
 I_TRIPPED, I_CODE, I_T, I_VALUE, I_LIMIT, I_UPREV, I_HAVE_UPREV, I_DUTY, I_SAFE = range(9)
 N_ISTATE = 9
@@ -69,7 +70,18 @@ TRIP_NONE = 0
     TRIP_COMMAND_RATE,
     TRIP_DUTY,
     TRIP_EXTERNAL,
-) = range(1, 14)
+    TRIP_FROZEN_SENSOR,
+    TRIP_SPIKE,
+    TRIP_ACTUATOR_STALL,
+    TRIP_TRACKING,
+    TRIP_OVERRUN,
+    TRIP_WATCHDOG,
+    TRIP_HARDWARE,
+    TRIP_DEVICE,
+    TRIP_ESTOP,
+    TRIP_SIGNAL,
+    TRIP_LEAK,
+) = range(1, 25)
 #: code -> (reason, signal name or "", unit).
 REASONS: dict[int, tuple[str, str, str]] = {
     TRIP_NONFINITE_ANGLE: ("angle reading is not a finite number", "theta_rad", "rad"),
@@ -85,6 +97,18 @@ REASONS: dict[int, tuple[str, str, str]] = {
     TRIP_COMMAND_RATE: ("command changes faster than its rate limit", "command_rate", "ranges/s"),
     TRIP_DUTY: ("actuator duty-cycle budget exhausted", "duty_budget_s", "s"),
     TRIP_EXTERNAL: ("stopped from outside the loop (e-stop)", "", ""),
+    # Host-side checks of the rig runner (hamlab.rig.runner), latched here too.
+    TRIP_FROZEN_SENSOR: ("angle reading frozen while the rig moves", "evidence", ""),
+    TRIP_SPIKE: ("angle reading jumped faster than the joint can move", "angle_step_rad", "rad"),
+    TRIP_ACTUATOR_STALL: ("actuator does not answer its command", "command_held_s", "s"),
+    TRIP_TRACKING: ("tracking error above its limit", "error_rad", "rad"),
+    TRIP_OVERRUN: ("loop missed too many deadlines", "missed_of_last_100", ""),
+    TRIP_WATCHDOG: ("loop stalled (watchdog)", "stall_s", "s"),
+    TRIP_HARDWARE: ("hardware backend failed", "", ""),
+    TRIP_DEVICE: ("the rig's microcontroller tripped", "", ""),
+    TRIP_ESTOP: ("e-stop pressed", "", ""),
+    TRIP_SIGNAL: ("stopped by the operator (signal or keyboard)", "", ""),
+    TRIP_LEAK: ("a line's oil changed (a leak, or oil forced in)", "oil_change_m3", "m3"),
 }
 
 
@@ -150,8 +174,10 @@ def command_check(
         code, value = TRIP_NONFINITE_COMMAND, u
     elif lim[L_ENABLED] != 0.0:
         step = abs(ua - u_prev)
-        if have_prev != 0.0 and step > lim[L_RATE] * (lim[L_UMAX] - lim[L_UMIN]) * dt:
-            code, value, limit = TRIP_COMMAND_RATE, step / dt / (lim[L_UMAX] - lim[L_UMIN]), lim[L_RATE]
+        # Over at least the nominal period: a jittered sample that comes early is not a jump.
+        span = max(dt, lim[L_PERIOD])
+        if have_prev != 0.0 and step > lim[L_RATE] * (lim[L_UMAX] - lim[L_UMIN]) * span:
+            code, value, limit = TRIP_COMMAND_RATE, step / span / (lim[L_UMAX] - lim[L_UMIN]), lim[L_RATE]
         elif lim[L_DUTY_CAP] > 0.0 and duty < 0.0:
             code, value = TRIP_DUTY, duty
     return code, value, limit
@@ -221,10 +247,13 @@ class TripEvent:
     limit: float
     unit: str
     command_after: float
+    #: What the backend or the operator said (a hardware error's message, the signal).
+    detail: str = ""
 
     def message(self) -> str:
-        if self.code == TRIP_EXTERNAL:
-            return f"t = {self.t_s:.3f} s: {self.reason}; command set to {self.command_after:.4g}"
+        more = f": {self.detail}" if self.detail else ""
+        if not self.signal or self.value != self.value:
+            return f"t = {self.t_s:.3f} s: {self.reason}{more}; command set to {self.command_after:.4g}"
         return (
             f"t = {self.t_s:.3f} s: {self.reason} ({self.signal} = {self.value:.6g} {self.unit}, "
             f"limit {self.limit:.6g}); command set to {self.command_after:.4g}"
@@ -242,9 +271,11 @@ def pack_limits(
     plant_kind: str,
     params: RigParams | None = None,
     enabled: bool = True,
+    sample_period_s: float = 0.0,
 ) -> FloatArray:
     """The limits vector for one run (the plant decides what an actuator and its safe state are)."""
     lim = np.zeros(N_LIMITS)
+    lim[L_PERIOD] = sample_period_s
     lim[L_THMIN], lim[L_THMAX] = safety.angle_min_rad, safety.angle_max_rad
     lim[L_PMAX] = safety.max_line_pressure_pa
     lim[L_ROD_LO], lim[L_ROD_HI] = -np.inf, np.inf
@@ -297,6 +328,7 @@ class Interlocks:
         plant_kind: str,
         params: RigParams | None = None,
         enabled: bool = True,
+        sample_period_s: float = 0.0,
     ) -> Interlocks:
         return cls(
             pack_limits(
@@ -306,6 +338,7 @@ class Interlocks:
                 plant_kind=plant_kind,
                 params=params,
                 enabled=enabled,
+                sample_period_s=sample_period_s,
             )
         )
 
@@ -331,9 +364,12 @@ class Interlocks:
         check_measurement(self.limits, st, m, 0.0)
         command_out(self.limits, st, 0.0, m, 0.0, 1e-3)
 
-    def trip_external(self, t_s: float) -> None:
-        """Latch a trip from outside the loop (an e-stop); the next sample is safe."""
-        latch(self.state, TRIP_EXTERNAL, float(t_s), math.nan, math.nan)
+    def trip_external(
+        self, t_s: float, code: int = TRIP_EXTERNAL, value: float = math.nan, limit: float = math.nan
+    ) -> None:
+        """Latch a trip from outside the loop (an e-stop, a host-side check, the watchdog);
+        the next command written is the safe one. The first trip is the one that counts."""
+        latch(self.state, int(code), float(t_s), float(value), float(limit))
 
     def event(self) -> TripEvent | None:
         """The latched trip as an event, or None."""

@@ -24,7 +24,6 @@ and a watchdog (:mod:`hamlab.rig.runner`).
 from __future__ import annotations
 
 import abc
-import contextlib
 import threading
 from typing import Literal, NamedTuple
 
@@ -72,6 +71,8 @@ class Rig(abc.ABC):
         self.state: RigState = "unconfigured"
         self._lock = threading.RLock()
         self.last_command = float("nan")
+        #: Why the last :meth:`safe` could not write, or "".
+        self.safe_error = ""
 
     # -- what a backend implements --------------------------------------------------
     @abc.abstractmethod
@@ -91,6 +92,10 @@ class Rig(abc.ABC):
 
     def _close(self) -> None:  # noqa: B027 (optional hook)
         """Release the hardware (default: nothing)."""
+
+    def mark_start(self) -> None:  # noqa: B027 (optional hook)
+        """The run's first sample is about to be taken (the simulated rig times its faults
+        from here)."""
 
     def safe_command(self) -> float:
         """The command :meth:`safe` writes (the preset's safe state; 0 V by default)."""
@@ -129,11 +134,16 @@ class Rig(abc.ABC):
         """Write the safe command; never raises."""
         if self.state in ("unconfigured", "finalized"):
             return
-        # The safe path must not raise: a backend failing here is as safe as the host can make it.
-        with contextlib.suppress(Exception), self._lock:
-            value = self.safe_command()
-            self._write(value)
-            self.last_command = value
+        # The safe path must not raise: a backend failing here is as safe as the host can make
+        # it (a microcontroller's own watchdog then stops the actuator); the failure is kept.
+        try:
+            with self._lock:
+                value = self.safe_command()
+                self._write(value)
+                self.last_command = value
+                self.safe_error = ""
+        except Exception as exc:
+            self.safe_error = f"{type(exc).__name__}: {exc}"
 
     def deactivate(self) -> None:
         if self.state != "active":

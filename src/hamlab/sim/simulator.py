@@ -169,6 +169,7 @@ def _interlocks(plant: Any, controller: Controller, enabled: bool) -> Interlocks
         plant_kind=plant.kind,
         params=plant.params,
         enabled=enabled,
+        sample_period_s=controller.sample_period_s,
     )
 
 

@@ -1,0 +1,719 @@
+"""The real-time runner: the one loop (:func:`hamlab.loop.runner.run_loop`) on a rig,
+at a fixed rate on absolute deadlines, with a watchdog, signals, host-side checks and a
+crash-safe run directory.
+
+Timing. Sample k is due at t0 + k T on the monotonic clock. The runner sleeps until
+``spin_s`` before the deadline, then spins. A sample that starts late is taken late and
+flagged (its lateness is recorded); one that starts half a period or more late has
+*missed* its deadline, and deadlines passed by a whole period are skipped and count as
+missed too (the loop never bursts to catch up). More than ``max_missed_in_window`` (20)
+missed deadlines among the last ``miss_window`` (100) trip the interlocks: a loop that
+cannot keep its rate stops, a single 10 ms hiccup at 1 kHz does not. Per sample the run
+records lateness and the read, compute and write times.
+
+Safety, none of which a controller can bypass:
+
+* the interlocks of every loop (:mod:`hamlab.loop.interlocks`): angle, pressures, rod,
+  holding force, command rate, duty budget, non-finite values;
+* host-side checks on the readings, before the controller runs:
+
+  - a *frozen* angle reading while the rod travels more than ``frozen_rod_travel_m``
+    (1 mm: about 15 ms at full speed) or a line's pressure changes by more than
+    ``frozen_pressure_change_pa`` (0.2 MPa) — with the rod still, a closed line's pressure
+    changes only if its muscle moves;
+  - an angle *spike* faster than ``max_angle_rate_rad_per_s`` allows in one sample
+    (detected at once);
+  - an actuator that *stalls*: the mean |command| (over 0.1 s) above
+    ``stall_command_fraction`` (15 %) of its range while the rod stays within 0.2 mm for
+    ``stall_time_s`` (0.2 s);
+  - a *leak or an over-filled line*: each line's oil, computed from the measured angle,
+    rod and pressure with the twin's line model (the invariant a closed line keeps),
+    drifting by more than ``max_oil_change_m3`` (0.02 mL of the 18 mL: on the stiff biceps line
+    that is 0.4 MPa) from the start — detection needs that much oil to go (0.2 s at
+    0.1 mL/s); on a real rig the line model's
+    error sets how small this can be;
+  - a tracking error above ``max_tracking_error_rad`` (10°: three times the thesis's
+    worst, and what a stuck sensor ends in when nothing else moves);
+* a watchdog thread, independent of the loop, that writes the safe command and trips
+  when no sample completes for ``watchdog_s`` (default max(5 T, 20 ms));
+* SIGINT (Ctrl-C, the keyboard e-stop) and SIGTERM, an exception anywhere (a backend's
+  :class:`~hamlab.errors.HardwareError` trips with its message), the rig's e-stop input,
+  and :meth:`RigSession.estop` (what the panel calls).
+
+Every trip is an event (time, reason, values, the command written after) in
+``events.jsonl`` and a line on the console; the rig is left in its safe state on every
+exit path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.control.base import Controller
+from hamlab.control.estimators import Estimator, estimator_for
+from hamlab.control.signals import M_ROD, M_THETA, N_SIGNALS
+from hamlab.errors import ConfigError, HardwareError, SafetyTrip
+from hamlab.loop import interlocks as il
+from hamlab.loop.interlocks import Interlocks, TripEvent
+from hamlab.loop.runner import check_pair, run_loop
+from hamlab.rig.base import Rig
+from hamlab.rig.recorder import RunRecorder
+from hamlab.sim.references import Reference
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """How the runner keeps time and what the host-side checks allow."""
+
+    spin_s: float = 0.0003
+    max_missed_in_window: int = 20
+    miss_window: int = 100
+    watchdog_s: float | None = None  # default max(5 T, 20 ms)
+    frozen_rod_travel_m: float = 0.001
+    max_angle_rate_rad_per_s: float = math.radians(2000.0)
+    frozen_pressure_change_pa: float = 2.0e5
+    stall_command_fraction: float = 0.15
+    stall_time_s: float = 0.2
+    max_tracking_error_rad: float = math.radians(10.0)
+    gil_switch_interval_s: float = 2e-4
+    max_oil_change_m3: float = 0.02e-6
+    realtime_priority: bool = False
+
+
+class WallClock:
+    """(t, dt) of each sample on absolute deadlines of the monotonic clock (see module doc)."""
+
+    def __init__(
+        self,
+        period_s: float,
+        duration_s: float,
+        *,
+        spin_s: float = 0.0003,
+        window: int = 100,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
+        from collections import deque
+
+        self.period_s = float(period_s)
+        self.n_deadlines = round(duration_s / self.period_s)
+        self.spin_s = float(spin_s)
+        self._now = now
+        self.t0 = math.nan
+        self.lateness_s: list[float] = []
+        self.missed: list[bool] = []
+        self.missed_total = 0
+        self.recent: deque[bool] = deque(maxlen=window)
+        self.stop = False
+
+    @property
+    def missed_recently(self) -> int:
+        return sum(self.recent)
+
+    def __iter__(self) -> Iterator[tuple[float, float]]:
+        T = self.period_s
+        now = self._now
+        self.t0 = t0 = now()
+        k = 0
+        t_prev = math.nan
+        while k <= self.n_deadlines and not self.stop:
+            deadline = t0 + k * T
+            wait = deadline - now()
+            if wait > self.spin_s:
+                time.sleep(wait - self.spin_s)
+            while now() < deadline:
+                pass
+            t = now()
+            late = t - deadline
+            missed = late >= 0.5 * T
+            self.lateness_s.append(late)
+            self.missed.append(missed)
+            self.recent.append(missed)
+            self.missed_total += int(missed)
+            rel = t - t0
+            yield rel, (T if t_prev != t_prev else rel - t_prev)
+            t_prev = rel
+            k_next = k + 1
+            behind = math.floor((now() - t0) / T)  # the last deadline already passed
+            if behind > k_next:  # skip the deadlines passed by a whole period: each is missed
+                for _ in range(behind - k_next):
+                    self.recent.append(True)
+                    self.missed_total += 1
+                k_next = behind
+            k = k_next
+
+
+class _Watchdog(threading.Thread):
+    """Writes the safe command and trips when the loop's heartbeat stops."""
+
+    def __init__(self, session: RigSession, timeout_s: float) -> None:
+        super().__init__(name="hamlab-watchdog", daemon=True)
+        self.session = session
+        self.timeout_s = timeout_s
+        self.heartbeat = time.monotonic()
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        while not self._done.wait(self.timeout_s / 4):
+            stall = time.monotonic() - self.heartbeat
+            if stall > self.timeout_s:
+                self.session.trip(il.TRIP_WATCHDOG, value=stall, limit=self.timeout_s, detail="")
+                self.heartbeat = time.monotonic()
+
+    def stop(self) -> None:
+        self._done.set()
+
+
+class _RigIO:
+    """The loop's I/O over a rig: times each read and write, runs the host-side checks."""
+
+    def __init__(self, session: RigSession) -> None:
+        self.s = session
+        self.read_s = 0.0
+        self.write_s = 0.0
+        self.t_read_end = 0.0
+        self._last_theta = math.nan
+        self._t_last = 0.0
+        self._frozen_since_rod = math.nan
+        self._frozen_p = (math.nan, math.nan)
+        self._stall_since = math.nan
+        self._stall_rod = math.nan
+        self._u_mean = 0.0
+        self._oil0: tuple[float, float] | None = None
+        self._twin_p: FloatArray | None = None
+        if session.rig.plant_kind == "twin" and {"rod_position_m", "biceps_pressure_pa"} <= set(
+            session.rig.measured
+        ):
+            from hamlab.plant import twin_dynamics as tm
+
+            self._twin_p = tm.pack_twin(session.rig.params)
+
+    def read(self, t_s: float) -> FloatArray:
+        s = self.s
+        t0 = time.perf_counter()
+        reading = s.rig.read().values
+        self.t_read_end = time.perf_counter()
+        self.read_s = self.t_read_end - t0
+        if not s.interlocks.tripped:
+            self._host_checks(t_s, reading)
+        s.last_reading = reading
+        return reading
+
+    def _host_checks(self, t: float, r: FloatArray) -> None:
+        s, cfg = self.s, self.s.settings
+        th, rod = r[M_THETA], r[M_ROD]
+        T = s.period_s
+        if math.isfinite(th) and math.isfinite(self._last_theta):
+            step = abs(th - self._last_theta)
+            allowed = cfg.max_angle_rate_rad_per_s * max(T, t - self._t_last)
+            if step > allowed:
+                s.trip(il.TRIP_SPIKE, t, step, allowed)
+            if th == self._last_theta and math.isfinite(rod):
+                if self._frozen_since_rod != self._frozen_since_rod:
+                    self._frozen_since_rod = rod
+                    self._frozen_p = (r[3], r[4])
+                else:
+                    travel = abs(rod - self._frozen_since_rod)
+                    dp = max(abs(r[3] - self._frozen_p[0]), abs(r[4] - self._frozen_p[1]))
+                    if travel > cfg.frozen_rod_travel_m:
+                        s.trip(il.TRIP_FROZEN_SENSOR, t, travel, cfg.frozen_rod_travel_m)
+                    elif dp > cfg.frozen_pressure_change_pa:
+                        s.trip(
+                            il.TRIP_FROZEN_SENSOR,
+                            t,
+                            dp,
+                            cfg.frozen_pressure_change_pa,
+                            "a line's pressure moved",
+                        )
+            else:
+                self._frozen_since_rod = math.nan
+        lo, hi = s.rig.input_limits
+        u = s.rig.last_command
+        if s.rig.plant_kind == "twin" and s.rig.input_unit == "V" and math.isfinite(u) and math.isfinite(rod):
+            dt = max(t - self._t_last, 0.0)
+            self._u_mean += (abs(u) - self._u_mean) * min(dt / 0.1, 1.0)
+            if self._stall_since != self._stall_since or abs(rod - self._stall_rod) > 2e-4:
+                self._stall_since, self._stall_rod = t, rod
+            elif t - self._stall_since > cfg.stall_time_s and self._u_mean > cfg.stall_command_fraction * max(
+                abs(lo), abs(hi)
+            ):
+                s.trip(il.TRIP_ACTUATOR_STALL, t, t - self._stall_since, cfg.stall_time_s)
+        if self._twin_p is not None and math.isfinite(th) and math.isfinite(rod):
+            from hamlab.plant import twin_dynamics as tm
+
+            y = np.array([th, 0.0, rod, 0.0, r[3], r[4]])
+            oil = tm.oil_volumes_at_zero_gauge_m3(y, self._twin_p)
+            if self._oil0 is None:
+                self._oil0 = (float(oil[0]), float(oil[1]))
+            else:
+                drift = max(abs(oil[0] - self._oil0[0]), abs(oil[1] - self._oil0[1]))
+                if drift > cfg.max_oil_change_m3:
+                    s.trip(il.TRIP_LEAK, t, float(drift), cfg.max_oil_change_m3)
+        ref = s.reference.at(t)[0]
+        if math.isfinite(th) and abs(ref - th) > cfg.max_tracking_error_rad and t > s.settings_grace_s:
+            s.trip(il.TRIP_TRACKING, t, abs(ref - th), cfg.max_tracking_error_rad)
+        self._last_theta = th
+        self._t_last = t
+
+    def write(self, command: float) -> None:
+        s = self.s
+        t0 = time.perf_counter()
+        s.compute_s = t0 - self.t_read_end
+        if s.interlocks.tripped:  # a trip from another thread since the check: safe, now
+            s.rig.safe()
+        else:
+            s.rig.write(command)
+        self.write_s = time.perf_counter() - t0
+
+
+class _RigLogger:
+    def __init__(self, session: RigSession) -> None:
+        self.s = session
+
+    def log(
+        self,
+        k: int,
+        t_s: float,
+        reading: FloatArray,
+        measurement: FloatArray,
+        reference: FloatArray,
+        command: float,
+        written: float,
+        tripped: bool,
+    ) -> None:
+        s = self.s
+        io = s.io
+        late = s.clock.lateness_s[-1]
+        missed = s.clock.missed[-1]
+        row = (
+            t_s,
+            late,
+            io.read_s,
+            s.compute_s,
+            io.write_s,
+            float(reference[0]),
+            float(reference[1]),
+            float(measurement[0]),
+            float(measurement[1]),
+            float(measurement[2]),
+            float(measurement[3]),
+            float(measurement[4]),
+            float(command),
+            float(written),
+            1.0 if tripped else 0.0,
+            1.0 if missed else 0.0,
+        )
+        s.rows.append(row)
+        if s.recorder is not None:
+            s.recorder.row(row)
+
+
+@dataclass
+class RigRunResult:
+    """What a rig run reports (and its run directory holds)."""
+
+    metrics: dict[str, Any]
+    timing: dict[str, Any]
+    trip: TripEvent | None
+    rows_logged: int
+    out: Path | None
+    stopped_by: str
+    rows: list[tuple[float, ...]] = field(repr=False, default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            **self.metrics,
+            **self.timing,
+            "trip": None
+            if self.trip is None
+            else {**self.trip.to_dict(), "latency_s": self.timing.get("trip_latency_s")},
+            "rows_logged": self.rows_logged,
+            "out": None if self.out is None else str(self.out),
+            "stopped_by": self.stopped_by,
+        }
+
+    def frame(self) -> Any:
+        import pandas as pd
+
+        from hamlab.rig.recorder import COLUMNS
+
+        return pd.DataFrame(self.rows, columns=list(COLUMNS))
+
+
+class RigSession:
+    """One run of a controller on a rig (see the module docstring); ``run()`` it once."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        controller: Controller,
+        reference: Reference,
+        *,
+        duration_s: float,
+        rate_hz: float | None = None,
+        estimator: Estimator | None = None,
+        out: str | Path | None = None,
+        start_document: dict[str, Any] | None = None,
+        settings: RunnerSettings | None = None,
+        transient_s: float | None = None,
+    ) -> None:
+        if not (isinstance(duration_s, float | int) and math.isfinite(duration_s) and duration_s > 0):
+            raise ConfigError(f"--duration {duration_s!r}: expected a number of seconds > 0")
+        self.rig = rig
+        self.controller = controller
+        self.reference = reference
+        self.rate_hz = float(rate_hz if rate_hz is not None else rig.rate_hz)
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 5000.0):
+            raise ConfigError(f"--rate {self.rate_hz!r}: expected a loop rate in [1, 5000] Hz")
+        self.period_s = 1.0 / self.rate_hz
+        if duration_s / self.period_s > 10_000_000:
+            raise ConfigError(f"--duration {duration_s!r} at {self.rate_hz:g} Hz is more than 10^7 samples")
+        self.duration_s = float(duration_s)
+        check_pair(controller, rig.input_unit, rig.measured, rig.plant_kind)
+        if abs(controller.sample_period_s - self.period_s) > 1e-12:
+            controller.update(sample_period_s=self.period_s)
+        self.estimator = estimator if estimator is not None else estimator_for(rig.params.sensor)
+        self.estimator.at_interval(self.period_s)
+        self.interlocks = Interlocks.for_run(
+            rig.params.safety,
+            input_limits=rig.input_limits,
+            requires=controller.requires,
+            plant_kind=rig.plant_kind,
+            params=rig.params,
+            sample_period_s=self.period_s,
+        )
+        self.settings = settings if settings is not None else RunnerSettings()
+        self.settings_grace_s = 0.1  # the tracking check starts after the first 0.1 s
+        self.transient_s = (
+            min(rig.params.simulation.transient_s, 0.5 * self.duration_s)
+            if transient_s is None
+            else transient_s
+        )
+        self.clock = WallClock(
+            self.period_s, self.duration_s, spin_s=self.settings.spin_s, window=self.settings.miss_window
+        )
+        self.io = _RigIO(self)
+        self.compute_s = 0.0
+        self.rows: list[tuple[float, ...]] = []
+        self.last_reading = np.full(N_SIGNALS, np.nan)
+        self.detail = ""
+        self._trip_logged = False
+        self._trip_wall_s = math.nan
+        self._trip_lock = threading.Lock()
+        self.recorder = (
+            RunRecorder(
+                out,
+                {
+                    **(start_document or {}),
+                    "rig": rig.describe(),
+                    "rate_hz": self.rate_hz,
+                    "duration_s": self.duration_s,
+                    "controller": controller.name,
+                    "controller_settings": controller.settings.model_dump(),
+                    "preset": rig.params.model_dump(),
+                    "reference": reference.describe(),
+                },
+            )
+            if out is not None
+            else None
+        )
+        self.out = None if out is None else Path(out)
+
+    # -- trips ----------------------------------------------------------------------
+    def trip(
+        self,
+        code: int,
+        t_s: float | None = None,
+        value: float = math.nan,
+        limit: float = math.nan,
+        detail: str = "",
+    ) -> None:
+        """Latch a trip (any thread) and write the safe command at once."""
+        with self._trip_lock:
+            first = not self.interlocks.tripped
+            t = self._now_rel() if t_s is None else t_s
+            self.interlocks.trip_external(t, code, value, limit)
+            if first:
+                self.detail = detail
+                self._trip_wall_s = time.monotonic()
+        self.rig.safe()
+
+    def _log_trip(self, trip: TripEvent | None = None) -> None:
+        """The trip as an event in ``events.jsonl`` (once) and a line on the console."""
+        if self._trip_logged:
+            return
+        trip = trip if trip is not None else self.interlocks.event()
+        if trip is None:
+            return
+        self._trip_logged = True
+        trip = dataclasses.replace(
+            trip, detail=trip.detail or self.detail, command_after=self.rig.safe_command()
+        )
+        data = trip.to_dict()
+        t = data.pop("t_s")
+        if self.recorder is not None:
+            self.recorder.event("trip", t, **data)
+        print(f"hamlab: trip: {trip.message()}", file=sys.stderr)
+
+    def estop(self) -> None:
+        """The operator's e-stop (the panel's API calls this): safe now, the run ends."""
+        self.trip(il.TRIP_ESTOP, detail="e-stop")
+        self.clock.stop = True
+
+    def _now_rel(self) -> float:
+        return time.monotonic() - self.clock.t0 if self.clock.t0 == self.clock.t0 else 0.0
+
+    # -- the run --------------------------------------------------------------------
+    def run(self) -> RigRunResult:
+        """Run until the duration ends, a trip, or a signal; the rig ends in its safe state."""
+        stopped_by = "clock"
+        watchdog = _Watchdog(self, self.settings.watchdog_s or max(5 * self.period_s, 0.02))
+        previous: dict[signal.Signals, Any] = {}
+        signalled: list[int] = []
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            signalled.append(signum)
+            self.trip(il.TRIP_SIGNAL, detail=signal.Signals(signum).name)
+            self.clock.stop = True
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, on_signal)
+        # The recorder's thread formats rows under the GIL; a short switch interval bounds how
+        # long the loop can wait for it (CPython's default is 5 ms).
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.settings.gil_switch_interval_s)
+        note = _realtime(self.settings.realtime_priority)
+        if self.recorder is not None and note:
+            self.recorder.event("note", 0.0, message=note)
+        # Compile or load every numba part, and take one reading, before the clock starts.
+        self.controller.warm_up()
+        self.estimator.warm_up()
+        self.interlocks.warm_up()
+        self.rig.read()
+        if self.recorder is not None:
+            self.recorder.event("start", 0.0, rate_hz=self.rate_hz)
+        self.rig.mark_start()
+        watchdog.heartbeat = time.monotonic()
+        watchdog.start()
+
+        def on_sample(k: int, t: float) -> bool:
+            watchdog.heartbeat = time.monotonic()
+            if self.interlocks.tripped:
+                if self._trip_wall_s != self._trip_wall_s:
+                    self._trip_wall_s = time.monotonic()  # an in-loop trip: safe written this sample
+                self._log_trip()
+            if self.clock.missed_recently > self.settings.max_missed_in_window:
+                self.trip(
+                    il.TRIP_OVERRUN,
+                    t,
+                    float(self.clock.missed_recently),
+                    float(self.settings.max_missed_in_window),
+                )
+            return self.clock.stop
+
+        try:
+            outcome = run_loop(
+                self.io,
+                self.controller,
+                self.estimator,
+                self.reference,
+                self.clock,
+                self.interlocks,
+                _RigLogger(self),
+                stop_on_trip=True,
+                on_sample=on_sample,
+            )
+            stopped_by = outcome.stopped_by
+        except SafetyTrip as exc:
+            self.trip(il.TRIP_DEVICE, detail=str(exc))
+            stopped_by = "trip"
+        except HardwareError as exc:
+            self.trip(il.TRIP_HARDWARE, detail=str(exc))
+            stopped_by = "trip"
+        except BaseException as exc:
+            self.trip(il.TRIP_HARDWARE, detail=f"{type(exc).__name__}: {exc}")
+            if self.recorder is not None:
+                self.recorder.event("error", self._now_rel(), message=f"{type(exc).__name__}: {exc}")
+                self.recorder.close()
+            raise
+        finally:
+            watchdog.stop()
+            self.rig.safe()
+            sys.setswitchinterval(switch)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        if signalled:
+            stopped_by = "signal"
+        return self._finish(stopped_by)
+
+    def _finish(self, stopped_by: str) -> RigRunResult:
+        trip = self.interlocks.event()
+        if trip is not None:
+            detail = self.detail + (
+                f" (the safe command could not be written: {self.rig.safe_error})"
+                if self.rig.safe_error
+                else ""
+            )
+            trip = dataclasses.replace(trip, detail=detail, command_after=self.rig.safe_command())
+        timing = self._timing()
+        if trip is not None and self._trip_wall_s == self._trip_wall_s:
+            timing["trip_latency_s"] = max(0.0, self._trip_wall_s - (self.clock.t0 + trip.t_s))
+        metrics = self._metrics()
+        if self.recorder is not None:
+            self._log_trip(trip)
+            self.recorder.finish(
+                metrics=metrics,
+                timing=timing,
+                stop={
+                    "reason": stopped_by,
+                    "trip": None if trip is None else trip.to_dict(),
+                    "rows": len(self.rows),
+                },
+            )
+        rows_logged = self.recorder.rows_logged if self.recorder is not None else len(self.rows)
+        return RigRunResult(metrics, timing, trip, rows_logged, self.out, stopped_by, self.rows)
+
+    def _timing(self) -> dict[str, Any]:
+        late = np.asarray(self.clock.lateness_s) * 1e3
+        rows = np.asarray(self.rows) if self.rows else np.zeros((0, 16))
+        comp = rows[:, 3] * 1e3 if rows.size else np.zeros(1)
+
+        def q(a: FloatArray, p: float) -> float | None:
+            return float(np.percentile(a, p)) if a.size else None
+
+        return {
+            "rate_hz": self.rate_hz,
+            "samples": int(late.size),
+            "lateness_p50_ms": q(late, 50),
+            "lateness_p99_ms": q(late, 99),
+            "lateness_max_ms": float(late.max()) if late.size else None,
+            "missed_deadlines": int(self.clock.missed_total),
+            "compute_p50_ms": q(comp, 50),
+            "compute_p99_ms": q(comp, 99),
+            "read_p99_ms": q(rows[:, 2] * 1e3, 99) if rows.size else None,
+            "write_p99_ms": q(rows[:, 4] * 1e3, 99) if rows.size else None,
+        }
+
+    def _metrics(self) -> dict[str, Any]:
+        if len(self.rows) < 2:
+            return {"max_error_deg": None, "rms_error_deg": None}
+        rows = np.asarray(self.rows)
+        t, ref, th = rows[:, 0], rows[:, 5], rows[:, 7]
+        window = t >= min(self.transient_s, t[-1] * 0.5)
+        err = (ref - th)[window]
+        ok = np.isfinite(err)
+        if not ok.any():
+            return {"max_error_deg": None, "rms_error_deg": None}
+        e = err[ok]
+        return {
+            "max_error_deg": float(np.degrees(np.max(np.abs(e)))),
+            "rms_error_deg": float(np.degrees(np.sqrt(np.mean(e**2)))),
+            "metrics_from_s": float(t[window][0]) if window.any() else None,
+            "angle": "measured",
+        }
+
+
+def _realtime(requested: bool) -> str:
+    """Ask for real-time priority and locked memory where the OS allows; say what happened."""
+    if not requested:
+        return ""
+    notes = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        notes.append("SCHED_FIFO priority 50")
+    except (AttributeError, PermissionError, OSError) as exc:
+        notes.append(f"no real-time priority ({getattr(exc, 'strerror', None) or exc})")
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(3) == 0:  # MCL_CURRENT | MCL_FUTURE
+            notes.append("memory locked")
+        else:
+            notes.append(f"memory not locked ({os.strerror(ctypes.get_errno())})")
+    except (OSError, AttributeError) as exc:
+        notes.append(f"memory not locked ({exc})")
+    return "; ".join(notes)
+
+
+def preflight(rig: Rig, *, pulse_v: float = 2.0, pulse_s: float = 0.15) -> list[tuple[str, bool, str]]:
+    """Checks before a run: readings plausible and inside the limits, not frozen, and the
+    actuator answering a small pulse in the right direction (then back). Each check is
+    (name, passed, detail). The rig must be active; it is left in its safe state."""
+    checks: list[tuple[str, bool, str]] = []
+    safety = rig.params.safety
+    readings = []
+    for _ in range(20):
+        readings.append(rig.read().values.copy())
+        time.sleep(0.002)
+    r = np.asarray(readings)
+    th = r[:, M_THETA]
+    finite = bool(np.all(np.isfinite(th)))
+    checks.append(("angle readings finite", finite, f"{np.sum(~np.isfinite(th))} of {th.size} not finite"))
+    inside = finite and bool(np.all((th > safety.angle_min_rad) & (th < safety.angle_max_rad)))
+    checks.append(
+        (
+            "angle inside the limits",
+            inside,
+            f"{math.degrees(float(np.nanmin(th))):.2f}° to {math.degrees(float(np.nanmax(th))):.2f}°",
+        )
+    )
+    if "biceps_pressure_pa" in rig.measured:
+        p = r[:, 3:5]
+        ok = bool(np.all(np.isfinite(p)) and np.all(p <= safety.max_line_pressure_pa))
+        checks.append(("line pressures plausible", ok, f"max {np.nanmax(p) / 1e6:.3f} MPa"))
+    if rig.plant_kind == "twin" and rig.input_unit == "V" and "rod_position_m" in rig.measured:
+        moves = []
+        for sign in (1.0, -1.0):
+            x0 = rig.read().values[M_ROD]
+            t_end = time.monotonic() + pulse_s
+            while time.monotonic() < t_end:
+                rig.write(sign * pulse_v)
+                time.sleep(0.002)
+            rig.safe()
+            time.sleep(0.05)
+            moves.append(rig.read().values[M_ROD] - x0)
+        ok = moves[0] > 1e-4 and moves[1] < -1e-4
+        checks.append(
+            (
+                "actuator answers a test pulse in the right direction",
+                ok,
+                f"+{pulse_v:g} V moved the rod {moves[0] * 1e3:+.2f} mm, "
+                f"−{pulse_v:g} V {moves[1] * 1e3:+.2f} mm",
+            )
+        )
+        th_after = np.asarray([rig.read().values[M_THETA] for _ in range(5)])
+        frozen = bool(np.ptp(np.concatenate([th, th_after])) == 0.0 and abs(moves[0]) > 1e-3)
+        checks.append(
+            ("angle reading not frozen", not frozen, "moved with the rod" if not frozen else "did not change")
+        )
+    rig.safe()
+    return checks
+
+
+def zero_offset_rad(rig: Rig, *, samples: int = 200) -> float:
+    """The mean angle reading at rest (rad): the potentiometer's offset from the 45° mid
+    position where the rig starts. The rig must be configured."""
+    vals = []
+    for _ in range(samples):
+        vals.append(rig.read().values[M_THETA])
+        time.sleep(0.001)
+    v = np.asarray(vals)
+    if not np.all(np.isfinite(v)):
+        raise HardwareError(f"rig zero: {np.sum(~np.isfinite(v))} of {v.size} angle readings are not finite")
+    return float(np.mean(v))

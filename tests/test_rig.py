@@ -1,0 +1,282 @@
+"""The real-time runner on the simulated rig: faults trip safely, every exit path is safe,
+runs are crash-safe, and a wall-clock run tracks like the same run in virtual time.
+
+These tests run in real time (a few seconds each) on the simulated backend; their
+margins allow for a loaded 2-core machine.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hamlab import load_preset
+from hamlab.cli import main
+from hamlab.control import make_controller
+from hamlab.errors import ConfigError
+from hamlab.loop import interlocks as il
+from hamlab.plant import TwinPlant
+from hamlab.rig.runner import RigSession, RunnerSettings, preflight, zero_offset_rad
+from hamlab.rig.simulated import FAULT_KINDS, Fault, SimulatedRig
+from hamlab.sim import LimitWarning, Sine, simulate
+
+RIG = load_preset("thesis")
+SINE = Sine(0.1, math.radians(20.0))
+RATING_PA = RIG.safety.max_line_pressure_pa
+
+#: Each fault and the trip it must end in (the reason the run directory gives).
+EXPECTED = {
+    "sensor-dropout": {il.TRIP_NONFINITE_ANGLE},
+    "stuck-sensor": {il.TRIP_FROZEN_SENSOR, il.TRIP_TRACKING},
+    "sensor-spike": {il.TRIP_SPIKE},
+    "actuator-stall": {il.TRIP_ACTUATOR_STALL},
+    "leak": {il.TRIP_LEAK},
+    "overpressure": {il.TRIP_LEAK, il.TRIP_PRESSURE_BICEPS},
+    "loop-stall": {il.TRIP_WATCHDOG, il.TRIP_OVERRUN},
+    "disconnect": {il.TRIP_HARDWARE},
+}
+
+
+#: The tests' watchdog: generous, so that a loaded CI machine does not trip it by accident
+#: (the loop-stall test sets its own).
+CALM = RunnerSettings(watchdog_s=0.25)
+
+
+def _session(rig: SimulatedRig, duration_s: float, out: Path | None = None, **kw: object) -> RigSession:
+    kw.setdefault("settings", CALM)
+    ctrl = make_controller("backstepping", RIG, "twin")
+    return RigSession(rig, ctrl, SINE, duration_s=duration_s, out=out, **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("kind", FAULT_KINDS)
+def test_every_fault_trips_to_the_safe_state_inside_the_limits(kind: str, tmp_path: Path) -> None:
+    fault_at = 1.5
+    rig = SimulatedRig(RIG, faults=(Fault(kind, fault_at),), rate_hz=500.0)
+    settings = RunnerSettings(watchdog_s=0.03) if kind == "loop-stall" else CALM
+    with rig:
+        res = _session(rig, 6.0, tmp_path / "run", settings=settings).run()
+        if kind == "disconnect":  # the host cannot reach it: it says so (the device's watchdog acts)
+            assert "could not be written" in res.trip.detail  # type: ignore[union-attr]
+        else:
+            assert rig.last_command == rig.safe_command() == 0.0  # the safe state, at once
+    assert rig.state == "finalized"
+    assert res.trip is not None, f"{kind} did not trip"
+    assert res.trip.code in EXPECTED[kind], res.trip.message()
+    assert res.trip.t_s >= fault_at - 0.01
+    # The joint stayed inside ±45° and the lines at their rating (+ one sample's ramp).
+    assert rig.max_abs_angle_rad < RIG.safety.angle_max_rad
+    assert rig.max_pressure_pa <= RATING_PA * 1.01
+    # The run directory is complete and says why it ended.
+    d = tmp_path / "run"
+    stop = json.loads((d / "stop.json").read_text())
+    assert (
+        stop["completed"] and stop["reason"] in ("trip", "callback") and stop["trip"]["code"] == res.trip.code
+    )
+    events = [json.loads(line) for line in (d / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "trip" and e["reason"] == res.trip.reason for e in events)
+    frame = pd.read_csv(d / "signals.csv")
+    assert len(frame) == res.rows_logged
+    assert kind == "disconnect" or frame["written"].iloc[-1] == 0.0
+
+
+def test_detection_is_within_one_period_of_the_fault_becoming_detectable(tmp_path: Path) -> None:
+    """A NaN reading or a spike is detectable at the first sample it appears in."""
+    for kind in ("sensor-dropout", "sensor-spike"):
+        rig = SimulatedRig(RIG, faults=(Fault(kind, 1.0),), rate_hz=500.0)
+        with rig:
+            res = _session(rig, 3.0).run()
+        assert res.trip is not None and 1.0 - 0.01 <= res.trip.t_s <= 1.0 + 2 * 0.002 + 0.01
+        written = res.frame()["written"].to_numpy()
+        assert written[-1] == 0.0 and np.count_nonzero(res.frame()["tripped"]) == 1
+
+
+def test_the_safe_state_on_every_exit_path() -> None:
+    # An exception inside the rig's context.
+    rig = SimulatedRig(RIG)
+    with pytest.raises(RuntimeError), rig:
+        rig.write(6.0)
+        raise RuntimeError("boom")
+    assert rig.last_command == 0.0 and rig.state == "finalized"
+    # KeyboardInterrupt inside the context.
+    rig = SimulatedRig(RIG)
+    with pytest.raises(KeyboardInterrupt), rig:
+        rig.write(-6.0)
+        raise KeyboardInterrupt
+    assert rig.last_command == 0.0
+    rig.close()  # twice: harmless
+    # A controller that raises in mid-run: the runner writes safe and re-raises.
+    ctrl = make_controller("pid", RIG, "twin")
+    rig = SimulatedRig(RIG)
+    calls = {"n": 0}
+    original = ctrl.step_vector
+
+    def flaky(*a: object) -> float:
+        calls["n"] += 1
+        if calls["n"] == 200:
+            raise ZeroDivisionError("a bug in a user's law")
+        return original(*a)  # type: ignore[arg-type]
+
+    object.__setattr__(ctrl, "step_vector", flaky)
+    with rig, pytest.raises(ZeroDivisionError):
+        RigSession(rig, ctrl, SINE, duration_s=2.0).run()
+    assert rig.last_command == 0.0
+
+
+def test_estop_from_another_thread_ends_the_run_safely() -> None:
+    rig = SimulatedRig(RIG)
+    with rig:
+        s = _session(rig, 10.0)
+        threading.Timer(0.5, s.estop).start()
+        t0 = time.monotonic()
+        res = s.run()
+        assert rig.last_command == 0.0
+    assert time.monotonic() - t0 < 3.0
+    assert res.trip is not None and res.trip.code == il.TRIP_ESTOP
+
+
+def test_a_loop_that_cannot_keep_its_rate_trips() -> None:
+    class Slow(SimulatedRig):
+        def _read(self):  # type: ignore[no-untyped-def]
+            if self._t0 == self._t0 and time.monotonic() - self._t0 > 0.5:
+                time.sleep(0.0025)  # each read takes more than the 2 ms period
+            return super()._read()
+
+    rig = Slow(RIG, rate_hz=500.0)
+    with rig:
+        res = _session(rig, 3.0, settings=RunnerSettings(watchdog_s=0.5)).run()
+    assert res.trip is not None and res.trip.code == il.TRIP_OVERRUN
+    assert 0.5 < res.trip.t_s < 1.5 and res.timing["missed_deadlines"] > 20
+
+
+def test_a_wall_clock_run_tracks_like_the_same_run_in_virtual_time() -> None:
+    duration = 10.0
+    rig = SimulatedRig(RIG, rate_hz=1000.0)
+    with rig:
+        res = _session(rig, duration, transient_s=5.0).run()
+    assert res.trip is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LimitWarning)
+        virtual = simulate(TwinPlant(RIG), make_controller("backstepping", RIG, "twin"), SINE,
+                           duration_s=duration, transient_s=5.0)  # fmt: skip
+    assert res.metrics["max_error_deg"] < 1.5 * virtual.metrics.max_error_deg
+    assert res.timing["samples"] > 0.9 * duration * 1000
+
+
+def test_kill_9_loses_at_most_one_flush_interval(tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-c", "import sys; from hamlab.cli import main; sys.exit(main())",
+           "rig", "run", "sine-0.1hz", "--duration", "30", "--rate", "500", "--watchdog", "250", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            ev = out / "events.jsonl"
+            if ev.exists() and '"start"' in ev.read_text():
+                break
+            time.sleep(0.05)
+        time.sleep(1.5)
+        killed_unix = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (out / "stop.json").exists()  # visibly a crashed run
+    start = next(json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if '"start"' in x)
+    frame = pd.read_csv(out / "signals.csv")
+    assert json.loads((out / "config.json").read_text())["kind"] == "rig-run"
+    assert len(frame) > 100 and frame["time_s"].is_monotonic_increasing
+    lost_s = (killed_unix - start["unix_s"]) - frame["time_s"].iloc[-1]
+    assert lost_s <= 0.1 + 0.1  # one 100 ms flush interval, plus the start's own latency
+
+
+def test_sigterm_stops_the_run_with_a_stop_document_and_exit_3(tmp_path: Path) -> None:
+    out = tmp_path / "term"
+    cmd = [sys.executable, "-c", "import sys; from hamlab.cli import main; sys.exit(main())",
+           "rig", "run", "sine-0.1hz", "--duration", "30", "--watchdog", "250", "--out", str(out), "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (
+        (out / "events.jsonl").exists() and '"start"' in (out / "events.jsonl").read_text()
+    ):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 3, stderr
+    data = json.loads(stdout)
+    assert data["trip"]["code"] == il.TRIP_SIGNAL and "SIGTERM" in data["trip"]["detail"]
+    stop = json.loads((out / "stop.json").read_text())
+    assert stop["completed"] and stop["reason"] == "signal"
+    assert pd.read_csv(out / "signals.csv")["written"].iloc[-1] == 0.0
+
+
+def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["rig", "run", "sine-0.1hz", "--duration", "2", "--rate", "500", "--watchdog", "250", "--json"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    data = json.loads(capsys.readouterr().out)
+    keys = {
+        "max_error_deg",
+        "rms_error_deg",
+        "trip",
+        "lateness_p99_ms",
+        "missed_deadlines",
+        "rows_logged",
+        "out",
+    }
+    assert keys <= set(data) and data["trip"] is None and data["rows_logged"] > 900
+    assert main([*args, "--out", str(tmp_path / "b"), "--fault", "disconnect@0.5"]) == 3
+    data = json.loads(capsys.readouterr().out)
+    assert data["trip"]["reason"] == "hardware backend failed" and data["trip"]["t_s"] >= 0.5
+    assert "latency_s" in data["trip"]
+    assert main([*args, "--fault", "nonsense@1"]) == 1
+    assert "unknown kind 'nonsense'" in capsys.readouterr().err
+    assert main(["rig", "run", "sine-0.1hz", "--backend", "bogus"]) == 2
+
+
+def test_preflight_and_zero_on_the_simulated_rig(capsys: pytest.CaptureFixture[str]) -> None:
+    rig = SimulatedRig(RIG)
+    with rig:
+        checks = preflight(rig)
+    assert all(ok for _, ok, _ in checks), checks
+    assert {name for name, _, _ in checks} >= {
+        "angle readings finite",
+        "actuator answers a test pulse in the right direction",
+    }
+    stalled = SimulatedRig(RIG, faults=(Fault("actuator-stall", 0.0),))
+    with stalled:
+        stalled.mark_start()
+        assert not dict((n, ok) for n, ok, _ in preflight(stalled))[
+            "actuator answers a test pulse in the right direction"
+        ]
+    rig = SimulatedRig(RIG)
+    rig.configure()
+    assert abs(zero_offset_rad(rig)) < 1e-3
+    rig.close()
+    assert main(["rig", "check", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ok"] is True
+
+
+def test_bad_faults_and_rates_are_one_line() -> None:
+    with pytest.raises(ConfigError, match="unknown kind"):
+        Fault.parse("melt@1")
+    with pytest.raises(ConfigError, match="seconds"):
+        Fault.parse("leak@-1")
+    with pytest.raises(ConfigError, match="no oil lines"):
+        SimulatedRig(RIG, plant="thesis", faults=(Fault("leak", 0.0),))
+    rig = SimulatedRig(RIG)
+    with rig, pytest.raises(ConfigError, match="--rate"):
+        RigSession(rig, make_controller("pid", RIG, "twin"), SINE, duration_s=1.0, rate_hz=1e6)
