@@ -272,3 +272,51 @@ def test_a_vanished_board_is_a_hardware_error_and_the_exit_does_not_raise(
                 r.write(0.0)
                 r.read()
     assert r.state == "finalized" and r.link is None and r.shutdown_errors
+
+
+def _measure(trials: int = 20) -> None:  # pragma: no cover - a bench, run by hand
+    """Print the board's watchdog trip and the command latency, over the emulator's pty:
+    ``python tests/test_rig_serial.py [trials]``."""
+    import statistics
+
+    params = load_preset("thesis")
+    trip_ms: list[float] = []
+    host_ms: list[float] = []
+    lat_ms: list[float] = []
+    with Emulator(params) as emu:
+        for _ in range(trials):
+            with _serial_rig(emu, params) as r:
+                for k in range(20):  # command -> the first frame that applied it
+                    volts = 3.0 + k % 2
+                    q15 = round(volts / 12.0 * 32767)
+                    r.write(volts)
+                    t0 = time.monotonic()
+                    while r.read() and r.last_telemetry is not None and r.last_telemetry.output != q15:
+                        pass
+                    lat_ms.append((time.monotonic() - t0) * 1e3)
+                r.write(3.0)
+                t_last = time.monotonic()
+                frames: list[Telemetry] = []
+                try:
+                    while True:
+                        r.read()
+                        assert r.last_telemetry is not None
+                        frames.append(r.last_telemetry)
+                except SafetyTrip:
+                    host_ms.append((time.monotonic() - t_last) * 1e3)
+                assert r.last_telemetry is not None
+                seqs = [f.last_command_seq for f in frames]
+                trip_ms.append((r.last_telemetry.time_us - frames[seqs.index(seqs[-1])].time_us) / 1e3)
+
+    def show(name: str, xs: list[float]) -> None:
+        print(f"{name:48s} median {statistics.median(xs):6.1f} ms   max {max(xs):6.1f} ms   (n={len(xs)})")
+
+    show("watchdog: first sample after command -> zero", trip_ms)
+    show("watchdog: host's last write -> SafetyTrip", host_ms)
+    show("command: write -> telemetry showing it applied", lat_ms)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    _measure(int(sys.argv[1]) if len(sys.argv) > 1 else 20)

@@ -20,6 +20,9 @@ How the lifecycle maps onto the protocol:
   board (watchdog, angle or rod limit, e-stop, limit switch, hardware reset), or the board
   no longer armed, raises :class:`SafetyTrip` naming the device's reason; no frame within
   ``telemetry_timeout_s`` (three sample periods by default) raises :class:`HardwareError`.
+  Before ``activate()`` and after ``deactivate()`` a read returns the values and leaves
+  the faults to :attr:`SerialRig.device_faults` (a fault latched in an earlier session
+  is not this run's trip; ARM clears it).
 * ``write(volts)``: COMMAND of ``volts / supply_voltage_v`` of full PWM.
 * ``deactivate()`` / ``close()``: command 0, DISARM, close the port, on every exit path;
   a link that has died on the way out is recorded in :attr:`SerialRig.shutdown_errors`,
@@ -36,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 
@@ -184,7 +187,7 @@ class SerialRig(Rig):
         s, safety = self.scaling, self.params.safety
         stroke = self.params.twin.actuator.stroke_m
 
-        def counts(c: float, rnd: Any) -> int:
+        def counts(c: float, rnd: Callable[[float], int]) -> int:
             return int(min(max(rnd(c), 0), ADC_MAX_COUNTS))
 
         return Config(
@@ -302,6 +305,10 @@ class SerialRig(Rig):
     def safe_command(self) -> float:
         """0 V: the worm gear holds the load where it is."""
         return 0.0
+
+    def __enter__(self) -> SerialRig:  # typed as this class, so `as rig` sees link_stats
+        super().__enter__()
+        return self
 
     # -- what the runner reads -----------------------------------------------------------
     @property
