@@ -194,7 +194,8 @@ def run_cmd(
         "faults": list(faults),
         "argv": sys.argv,
     }
-    with the_rig:
+    the_rig.configure()  # activated by the session once everything is warm
+    try:
         session = RigSession(
             the_rig,
             ctrl,
@@ -209,6 +210,8 @@ def run_cmd(
             transient_s=min(proto.transient_s, 0.5 * (duration or proto.duration_s)),
         )
         result = session.run()
+    finally:
+        the_rig.close()
     summary = result.summary()
     if as_json:
         click.echo(dump_json(summary))

@@ -479,7 +479,10 @@ class RigSession:
 
     # -- the run --------------------------------------------------------------------
     def run(self) -> RigRunResult:
-        """Run until the duration ends, a trip, or a signal; the rig ends in its safe state."""
+        """Run until the duration ends, a trip, or a signal; the rig ends in its safe state.
+
+        The rig is configured (and activated here, after every part is warm, if it is not
+        active yet: a microcontroller's command watchdog runs from its activation)."""
         stopped_by = "clock"
         watchdog = _Watchdog(self, self.settings.watchdog_s or max(5 * self.period_s, 0.02))
         previous: dict[signal.Signals, Any] = {}
@@ -505,6 +508,8 @@ class RigSession:
         self.estimator.warm_up()
         self.interlocks.warm_up()
         self.rig.read()
+        if self.rig.state == "inactive":  # activate last: a board's watchdog starts here
+            self.rig.activate()
         if self.recorder is not None:
             self.recorder.event("start", 0.0, rate_hz=self.rate_hz)
         self.rig.mark_start()
