@@ -238,6 +238,11 @@ def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.Capture
         "out",
     }
     assert keys <= set(data) and data["trip"] is None and data["rows_logged"] > 900
+    # rerun of a rig run: the same protocol simulated on the twin, side by side
+    assert main(["rerun", str(tmp_path / "a"), "--json"]) == 0
+    cmp = json.loads(capsys.readouterr().out)
+    assert cmp["completed"] and cmp["plant"] == "twin" and cmp["angle_difference_rms_deg"] < 0.5
+    assert cmp["rig_max_error_deg"] < 1.5 * cmp["sim_max_error_deg"] + 0.2
     assert main([*args, "--out", str(tmp_path / "b"), "--fault", "disconnect@0.5"]) == 3
     data = json.loads(capsys.readouterr().out)
     assert data["trip"]["reason"] == "hardware backend failed" and data["trip"]["t_s"] >= 0.5

@@ -186,10 +186,24 @@ def run(protocol: str, controller: str, plant: str, preset: str, seed: int, out:
 def rerun(directory: Path, as_json: bool) -> None:
     """Repeat a saved run from its directory and check it gives the recorded metrics.
 
-    Exits 1 (after printing the new result) when any metric differs from metrics.json.
+    Exits 1 (after printing the new result) when any metric differs from metrics.json. A
+    rig run (``hamlab rig run``) is simulated on the model the rig is, and the two are
+    compared side by side.
     """
+    from hamlab.experiments.rig_runs import is_rig_run, rerun_rig
     from hamlab.experiments.runs import check_rerun
 
+    if is_rig_run(directory):  # a rig run: simulate it on its model, side by side
+        cmp = rerun_rig(directory)
+        if as_json:
+            click.echo(_dump(cmp))
+            return
+        click.echo(
+            f"{cmp['run']}: rig max {_deg(cmp['rig_max_error_deg'])}, simulated max "
+            f"{_deg(cmp['sim_max_error_deg'])}; angle difference RMS {cmp['angle_difference_rms_deg']:.3f}°, "
+            f"max {cmp['angle_difference_max_deg']:.3f}°"
+        )
+        return
     rec, diffs = check_rerun(directory)
     data = {"run": rec.label, "identical": not diffs, "differences": diffs, **rec.metrics}
     if as_json:

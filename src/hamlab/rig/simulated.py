@@ -120,6 +120,7 @@ class SimulatedRig(Rig):
         self._t0 = math.nan
         self._t_last = math.nan
         self._frozen: float | None = None
+        self._restart = False
         self._spiked = False
         self._stalled = False
         self._command = 0.0
@@ -192,8 +193,9 @@ class SimulatedRig(Rig):
         self._t0 = self._clock()
 
     def mark_start(self) -> None:
-        """Faults are timed from the run's first sample."""
+        """Faults are timed from the run's first sample (the next read)."""
         self._t0 = self._clock()
+        self._restart = True
         self._frozen, self._spiked, self._stalled = None, False, False
 
     def _check_connected(self) -> None:
@@ -201,6 +203,9 @@ class SimulatedRig(Rig):
             raise HardwareError("simulated rig: the backend is disconnected (fault 'disconnect')")
 
     def _read(self) -> RigReading:
+        if self._restart:
+            self._restart = False
+            self._t0 = self._clock()
         self._check_connected()
         if self._active("loop-stall") and not self._stalled:
             self._stalled = True

@@ -1,0 +1,110 @@
+"""Rig runs read back: the same protocol simulated on the model the rig is, side by side.
+
+``hamlab rerun RIG_RUN`` reads a rig run's directory (:mod:`hamlab.rig.recorder`),
+simulates its protocol and controller on the twin (or the thesis model, whichever the
+rig was) in virtual time at the rig's rate, and reports the differences: the maximum
+and RMS tracking errors of both, and the RMS and maximum of the angle difference at the
+rig's sample times. A crashed rig run (no ``stop.json``) is compared as far as it got.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from hamlab.errors import ConfigError, DataError
+from hamlab.params.base import config_error, short
+
+
+def is_rig_run(directory: str | Path) -> bool:
+    """Whether ``directory`` holds a rig run (its config says ``kind = "rig-run"``)."""
+    cfg = Path(directory) / "config.json"
+    try:
+        data = json.loads(cfg.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return False
+    return isinstance(data, dict) and data.get("kind") == "rig-run"
+
+
+def rerun_rig(directory: str | Path) -> dict[str, Any]:
+    """Simulate a rig run's protocol on its model and compare (see the module doc)."""
+    import pandas as pd
+
+    from hamlab.control.registry import make_controller
+    from hamlab.experiments.protocols import Protocol
+    from hamlab.experiments.runs import make_plant
+    from hamlab.params.models import RigParams
+    from hamlab.sim.simulator import LimitWarning, simulate
+
+    d = Path(directory)
+    cfg_path = d / "config.json"
+    try:
+        cfg = json.loads(cfg_path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise DataError(f"{cfg_path}: not a readable run configuration ({type(exc).__name__})") from None
+    missing = [k for k in ("protocol", "controller", "preset", "rig", "rate_hz") if k not in cfg]
+    if missing:
+        raise ConfigError(f"{cfg_path}: missing key {', '.join(repr(k) for k in missing)}")
+    try:
+        params = RigParams.model_validate(cfg["preset"])
+        proto = Protocol.model_validate(cfg["protocol"])
+    except ValidationError as exc:
+        raise config_error(exc, f"{cfg_path}") from None
+    plant_kind = cfg["rig"].get("plant", "twin") if isinstance(cfg["rig"], dict) else "twin"
+    try:
+        frame = pd.read_csv(d / "signals.csv")
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise DataError(f"{short(str(d / 'signals.csv'))}: not readable ({type(exc).__name__})") from None
+    if len(frame) < 10 or "time_s" not in frame or "theta_measured_rad" not in frame:
+        raise DataError(f"{short(str(d))}: the rig run recorded fewer than 10 samples")
+    rate = float(cfg["rate_hz"])
+    ts = 1.0 / rate
+    t_end = float(frame["time_s"].iloc[-1])
+    n = max(2, math.floor(t_end / ts))
+    (_, reference), *_ = proto.runs()
+    period_params = {"sample_period_s": ts}
+    params = params.replace(
+        controller=params.controller.replace(
+            backstepping=params.controller.backstepping.replace(**period_params),
+            adaptive=params.controller.adaptive.replace(**period_params),
+            pid=params.controller.pid.replace(**period_params),
+        ),
+        twin=params.twin.replace(pid=params.twin.pid.replace(**period_params)),
+    )
+    ctrl = make_controller(str(cfg["controller"]), params, plant_kind)
+    transient = min(proto.transient_s, 0.5 * n * ts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LimitWarning)
+        sim = simulate(
+            make_plant(plant_kind, params), ctrl, reference, duration_s=n * ts, transient_s=transient
+        )
+    t_rig = frame["time_s"].to_numpy(float)
+    th_rig = frame["theta_measured_rad"].to_numpy(float)
+    ref_rig = frame["reference_rad"].to_numpy(float)
+    inside = t_rig <= sim.time_s[-1]
+    th_sim = np.interp(t_rig[inside], sim.time_s, sim.theta_measured_rad)
+    diff = th_rig[inside] - th_sim
+    window = t_rig >= transient
+    err_rig = (ref_rig - th_rig)[window & np.isfinite(th_rig)]
+    stop = d / "stop.json"
+    return {
+        "run": str(d),
+        "completed": stop.is_file(),
+        "plant": plant_kind,
+        "controller": ctrl.name,
+        "rate_hz": rate,
+        "duration_s": t_end,
+        "rig_max_error_deg": float(np.degrees(np.max(np.abs(err_rig)))) if err_rig.size else None,
+        "rig_rms_error_deg": float(np.degrees(np.sqrt(np.mean(err_rig**2)))) if err_rig.size else None,
+        "sim_max_error_deg": sim.metrics.max_error_deg,
+        "sim_rms_error_deg": sim.metrics.rms_error_deg,
+        "angle_difference_rms_deg": float(np.degrees(np.sqrt(np.nanmean(diff**2)))),
+        "angle_difference_max_deg": float(np.degrees(np.nanmax(np.abs(diff)))),
+        "sim_trip": None if sim.trip is None else sim.trip.message(),
+    }
