@@ -3,7 +3,7 @@ at a fixed rate on absolute deadlines, with a watchdog, signals, host-side check
 crash-safe run directory.
 
 Timing. Sample k is due at t0 + k T on the monotonic clock. The runner sleeps until
-``spin_s`` before the deadline, then spins. A sample that starts late is taken late and
+``spin_s`` before the deadline (min(0.3 ms, T/2)), then spins. A sample that starts late is taken late and
 flagged (its lateness is recorded); one that starts half a period or more late has
 *missed* its deadline, and deadlines passed by a whole period are skipped and count as
 missed too (the loop never bursts to catch up). More than ``max_missed_in_window`` (20)
@@ -48,6 +48,7 @@ exit path.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import os
 import signal
@@ -80,7 +81,7 @@ FloatArray = npt.NDArray[np.float64]
 class RunnerSettings:
     """How the runner keeps time and what the host-side checks allow."""
 
-    spin_s: float = 0.0003
+    spin_s: float | None = None  # default min(0.3 ms, T/2)
     max_missed_in_window: int = 20
     miss_window: int = 100
     watchdog_s: float | None = None  # default max(5 T, 20 ms)
@@ -403,9 +404,8 @@ class RigSession:
             if transient_s is None
             else transient_s
         )
-        self.clock = WallClock(
-            self.period_s, self.duration_s, spin_s=self.settings.spin_s, window=self.settings.miss_window
-        )
+        spin = self.settings.spin_s if self.settings.spin_s is not None else min(3e-4, 0.5 * self.period_s)
+        self.clock = WallClock(self.period_s, self.duration_s, spin_s=spin, window=self.settings.miss_window)
         self.io = _RigIO(self)
         self.compute_s = 0.0
         self.rows: list[tuple[float, ...]] = []
@@ -500,6 +500,11 @@ class RigSession:
         # long the loop can wait for it (CPython's default is 5 ms).
         switch = sys.getswitchinterval()
         sys.setswitchinterval(self.settings.gil_switch_interval_s)
+        # The cyclic garbage collector's full passes over a growing record take milliseconds:
+        # collect now, then not during the run (the loop makes no reference cycles).
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.disable()
         note = _realtime(self.settings.realtime_priority)
         if self.recorder is not None and note:
             self.recorder.event("note", 0.0, message=note)
@@ -560,6 +565,8 @@ class RigSession:
             watchdog.stop()
             self.rig.safe()
             sys.setswitchinterval(switch)
+            if gc_was_enabled:
+                gc.enable()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         if signalled:

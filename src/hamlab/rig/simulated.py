@@ -198,6 +198,16 @@ class SimulatedRig(Rig):
         self._restart = True
         self._frozen, self._spiked, self._stalled = None, False, False
 
+    def safe_command(self) -> float:
+        """0 V on the twin (the worm gear holds); on the thesis model, whose input U has no
+        actuator to stop, the last U written, or the U that holds the arm where it is."""
+        if self.plant_kind == "twin":
+            return super().safe_command()
+        if math.isfinite(self.last_command):
+            return float(self.last_command)
+        x = self._io.x if self._io is not None else self.plant.initial_state(0.0)
+        return float(self.plant.hold_input(x))
+
     def _check_connected(self) -> None:
         if self._t0 == self._t0 and self._active("disconnect"):
             raise HardwareError("simulated rig: the backend is disconnected (fault 'disconnect')")
