@@ -85,6 +85,9 @@ def experiment_metrics(res: SimulationResult) -> dict[str, Any]:
         ),
         limits_tripped=list(res.limits.get("tripped", [])),
     )
+    # The interlocks run in simulation too: a run that tripped says when and why.
+    m["trip_reason"] = None if res.trip is None else res.trip.reason
+    m["trip_t_s"] = None if res.trip is None else res.trip.t_s
     return m
 
 

@@ -102,7 +102,10 @@ def simulate_open_loop(params: RigParams, time_s: FloatArray, command: FloatArra
     duration = ts * (time_s.size - 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LimitWarning)
-        res = simulate(plant, ctrl, Step(0.0), duration_s=duration, transient_s=0.0, hold_start=False)
+        # A recording is reproduced, not protected: the interlocks' limit checks are off.
+        res = simulate(
+            plant, ctrl, Step(0.0), duration_s=duration, transient_s=0.0, hold_start=False, interlocks=False
+        )
     return res.theta_rad
 
 
