@@ -47,6 +47,7 @@ exit path.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import math
@@ -583,6 +584,10 @@ class RigSession:
             )
             trip = dataclasses.replace(trip, detail=detail, command_after=self.rig.safe_command())
         timing = self._timing()
+        link = getattr(self.rig, "link_stats", None)  # a serial link's CRC errors, lost frames, ...
+        if link is not None:
+            with contextlib.suppress(Exception):
+                timing["link"] = dict(link)
         if trip is not None and self._trip_wall_s == self._trip_wall_s:
             timing["trip_latency_s"] = max(0.0, self._trip_wall_s - (self.clock.t0 + trip.t_s))
         metrics = self._metrics()
