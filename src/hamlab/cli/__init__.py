@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from hamlab.cli.app import cli, main
 from hamlab.cli.experiments import compare, protocols, reproduce, rerun, robustness_cmd, run
+from hamlab.cli.panel import panel
 from hamlab.cli.rig import rig
 from hamlab.cli.sysid import calibrate, characterize, identify
 from hamlab.cli.track import presets, track, twin
@@ -25,6 +26,7 @@ for _command in (
     compare,
     reproduce,
     rig,
+    panel,
 ):
     cli.add_command(_command)
 cli.add_command(robustness_cmd, "robustness")

@@ -1,0 +1,69 @@
+"""``hamlab panel``: the live front panel in the browser (see :mod:`hamlab.panel`)."""
+
+from __future__ import annotations
+
+import secrets
+import signal
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from hamlab.cli._common import PRESET_OPTION
+from hamlab.cli.rig import _BACKEND, _RIG_FILE, _SIM_PLANT, _make_rig
+
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+@click.command()
+@_BACKEND
+@_RIG_FILE
+@PRESET_OPTION
+@_SIM_PLANT
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on.")
+@click.option(
+    "--port", type=click.IntRange(0, 65535), default=8050, show_default=True, help="0: any free port."
+)
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    metavar="DIR",
+    help="Where runs are recorded (each in DIR/panel-<UTC time>/) and listed from.",
+)
+def panel(backend: str, rig_file: str, preset: str, plant: str, host: str, port: int, out: Path) -> None:
+    """Serve the live front panel: choose a reference and a controller, tune its gains live,
+    Start, Stop, E-stop (Space or Escape), and watch the signals.
+
+    Bound beyond localhost, every API call needs the random token in the printed URL.
+    Ctrl-C stops any run safely and exits.
+    """
+    from hamlab.panel.server import PanelServer, _aiohttp
+    from hamlab.panel.state import Panel
+
+    _aiohttp()  # the install hint before anything else
+    _make_rig(backend, rig_file, preset, plant)  # a bad --backend fails here, in one line
+    the_panel = Panel(
+        lambda: _make_rig(backend, rig_file, preset, plant),
+        out,
+        start_document={"backend_option": backend, "argv": sys.argv},
+    )
+    token = None if host in LOCAL_HOSTS else secrets.token_urlsafe(24)
+    server = PanelServer(the_panel, host, port, token)
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        server.start()
+        click.echo(f"hamlab panel ({backend}, {the_panel.plant_kind}) at {server.url}")
+        if token:
+            click.echo(f"  token (needed on every API call): {token}")
+        click.echo("  Ctrl-C to stop")
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+        the_panel.close()
+        signal.signal(signal.SIGTERM, previous)

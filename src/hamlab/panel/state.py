@@ -1,0 +1,543 @@
+"""The panel's state, free of any web library: runs, who controls, telemetry, past runs.
+
+:class:`Panel` owns at most one :class:`~hamlab.rig.runner.RigSession` at a time, run in
+its own thread. The server only *reads* the session (``session.rows``, the clock's
+lateness list: slices of lists the loop appends to, the lock-free hand-off) and calls
+what the runner offers other threads (``estop()``, ``trip()``, ``clock.stop``,
+``controller.update()``, a live reference's setpoint). The lock here guards the panel's
+own bookkeeping and is never taken by the loop.
+
+Control policy: any number of clients watch; one controls. A client is a random id the
+page (or a script) sends with each call. The first to claim control (explicitly, or by
+its first control call while nobody holds it) holds it until it releases it or is gone:
+no WebSocket open and no API call for ``gone_after_s`` (2 s). Then a running session is
+stopped safely (an e-stop whose reason is logged as a ``controller-gone`` event) and
+control is free again. Any client may press e-stop: a watcher seeing danger must not need
+permission to make the rig safe.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, get_args, get_origin
+
+import numpy as np
+
+from hamlab.control.base import Controller
+from hamlab.control.registry import CONTROLLER_NAMES, make_controller
+from hamlab.errors import ConfigError, HamlabError
+from hamlab.loop import interlocks as il
+from hamlab.panel.reference import RampedReference
+from hamlab.rig.base import Rig
+from hamlab.rig.runner import RigRunResult, RigSession, RunnerSettings
+from hamlab.sim.references import Reference, Sine, Step
+
+#: Points per second of telemetry sent to browsers (decimated from the loop's rate).
+DISPLAY_RATE_HZ = 100.0
+#: At most this many points per message.
+MAX_POINTS = 200
+#: Settings the panel never edits (the session owns the sample period).
+READ_ONLY_FIELDS = ("sample_period_s",)
+#: Keep manual and periodic references this far inside the angle interlock.
+ANGLE_MARGIN_RAD = math.radians(5.0)
+
+
+class Refused(HamlabError):
+    """A request the panel refuses: ``status`` is the HTTP status (403, 409)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _num(body: dict[str, Any], name: str, default: float | None = None) -> float:
+    value = body.get(name, default)
+    if value is None:
+        raise ConfigError(f"{name}: required (a number)")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{name} = {value!r}: expected a finite number")
+    return float(value)
+
+
+def _clean(obj: Any) -> Any:
+    """Strict JSON: non-finite floats become None, NumPy scalars plain numbers."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    return obj
+
+
+def _clean_dict(obj: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = _clean(obj)
+    return out
+
+
+def settings_fields(controller: Controller) -> list[dict[str, Any]]:
+    """The controller's settings as a form: name, value, type, choices, editable."""
+    fields = []
+    values = controller.settings.model_dump()
+    for name, info in type(controller.settings).model_fields.items():
+        ann = info.annotation
+        entry: dict[str, Any] = {
+            "name": name,
+            "value": values[name],
+            "editable": name not in READ_ONLY_FIELDS,
+        }
+        if get_origin(ann) is not None and str(get_origin(ann)).endswith("Literal"):
+            entry["type"], entry["choices"] = "choice", list(get_args(ann))
+        elif ann is bool:
+            entry["type"] = "bool"
+        elif ann in (int, float):
+            entry["type"] = "number"
+        else:
+            entry["type"], entry["editable"] = "other", False
+        fields.append(entry)
+    return fields
+
+
+class Panel:
+    """Runs, control and telemetry of one rig (see the module docstring)."""
+
+    def __init__(
+        self,
+        rig_factory: Callable[[], Rig],
+        out: str | Path,
+        *,
+        rate_hz: float | None = None,
+        settings: RunnerSettings | None = None,
+        gone_after_s: float = 2.0,
+        default_duration_s: float = 600.0,
+        start_document: dict[str, Any] | None = None,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._factory = rig_factory
+        self.out = Path(out)
+        self.rate_hz = rate_hz
+        self.settings = settings
+        self.gone_after_s = float(gone_after_s)
+        self.default_duration_s = float(default_duration_s)
+        self.start_document = dict(start_document or {})
+        self._now = now
+        self._lock = threading.RLock()
+        self._rig: Rig | None = rig_factory()  # the next run's rig (not configured yet)
+        self.params = self._rig.params
+        self.plant_kind = self._rig.plant_kind
+        self.backend = self._rig.kind
+        self.controller: Controller = make_controller("backstepping", self.params, self.plant_kind)
+        self.session: RigSession | None = None
+        self.reference: Reference | None = None
+        self.reference_spec: dict[str, Any] = {"kind": "manual", "angle_deg": 0.0}
+        self.run_dir: Path | None = None
+        self.result: RigRunResult | None = None
+        self.error = ""
+        self._thread: threading.Thread | None = None
+        self.owner: str | None = None
+        self._owner_seen = 0.0
+        self._sockets: dict[str, int] = {}
+        self._cursor = 0
+        self._tele_session: RigSession | None = None
+        self.gone_events = 0
+
+    # -- control ----------------------------------------------------------------------
+    def touch(self, client: str) -> None:
+        """A call from ``client``: the controlling client is present."""
+        with self._lock:
+            if client == self.owner:
+                self._owner_seen = self._now()
+
+    def claim(self, client: str) -> None:
+        """Take control if nobody holds it (or ``client`` already does); else 403."""
+        with self._lock:
+            if self.owner is not None and self.owner != client:
+                raise Refused(
+                    403, "another client controls the rig: this page is read-only until it releases control"
+                )
+            self.owner = client
+            self._owner_seen = self._now()
+
+    def release(self, client: str) -> None:
+        with self._lock:
+            if self.owner == client:
+                self.owner = None
+
+    def socket_opened(self, client: str) -> None:
+        with self._lock:
+            self._sockets[client] = self._sockets.get(client, 0) + 1
+            self.touch(client)
+
+    def socket_closed(self, client: str) -> None:
+        with self._lock:
+            n = self._sockets.get(client, 0) - 1
+            if n > 0:
+                self._sockets[client] = n
+            else:
+                self._sockets.pop(client, None)
+            self.touch(client)  # the 2 s count from the moment the socket went away
+
+    def enforce_presence(self) -> bool:
+        """Stop a run whose controlling client is gone (no socket, no call for 2 s).
+
+        Returns whether it acted. The server calls this on every telemetry tick."""
+        with self._lock:
+            if self.owner is None or self._sockets.get(self.owner, 0) > 0:
+                return False
+            gone = self._now() - self._owner_seen
+            if gone <= self.gone_after_s:
+                return False
+            self.owner = None
+            s = self.session
+            if s is not None and self.running:
+                detail = f"the controlling client was gone for {gone:.1f} s (no WebSocket, no API call)"
+                if s.recorder is not None:
+                    s.recorder.event("controller-gone", self._t_session(), gone_s=gone, message=detail)
+                s.trip(il.TRIP_ESTOP, detail=detail)
+                s.clock.stop = True
+                self.gone_events += 1
+            return True
+
+    def _control(self, client: str) -> None:
+        self.claim(client)
+
+    # -- runs -------------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def state(self) -> str:
+        s = self.session
+        if s is not None and s.interlocks.tripped:
+            return "tripped"
+        return "running" if self.running else "idle"
+
+    def _t_session(self) -> float:
+        s = self.session
+        if s is None or s.clock.t0 != s.clock.t0:
+            return 0.0
+        return time.monotonic() - s.clock.t0
+
+    def _limits(self) -> tuple[float, float]:
+        sf = self.params.safety
+        return sf.angle_min_rad + ANGLE_MARGIN_RAD, sf.angle_max_rad - ANGLE_MARGIN_RAD
+
+    def _check_angle(self, name: str, lo_rad: float, hi_rad: float) -> None:
+        lo, hi = self._limits()
+        if lo_rad < lo - 1e-12 or hi_rad > hi + 1e-12:
+            raise ConfigError(
+                f"{name}: the reference would reach {math.degrees(lo_rad):.4g}° to "
+                f"{math.degrees(hi_rad):.4g}°, "
+                f"outside [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}]° (the angle limits less 5°)"
+            )
+
+    def _make_reference(self, spec: Any) -> tuple[Reference, dict[str, Any]]:
+        if not isinstance(spec, dict):
+            raise ConfigError("reference: expected an object {kind: manual|sine|step, ...}")
+        kind = spec.get("kind", "manual")
+        if kind == "manual":
+            a = _num(spec, "angle_deg", 0.0)
+            self._check_angle("reference.angle_deg", math.radians(a), math.radians(a))
+            return RampedReference(math.radians(a)), {"kind": "manual", "angle_deg": a}
+        if kind in ("sine", "step"):
+            amp = _num(spec, "amplitude_deg", 10.0)
+            off = _num(spec, "offset_deg", 0.0)
+            if kind == "sine":
+                f = _num(spec, "frequency_hz", 0.2)
+                if not 0 < f <= 5.0:
+                    raise ConfigError(f"reference.frequency_hz = {f!r}: expected a frequency in (0, 5] Hz")
+                self._check_angle("reference", math.radians(off - abs(amp)), math.radians(off + abs(amp)))
+                ref: Reference = Sine(f, math.radians(amp), math.radians(off))
+                return ref, {"kind": "sine", "amplitude_deg": amp, "frequency_hz": f, "offset_deg": off}
+            t_step = _num(spec, "step_time_s", 1.0)
+            lo, hi = sorted((math.radians(off), math.radians(off + amp)))
+            self._check_angle("reference", lo, hi)
+            ref = Step(math.radians(amp), t_step, math.radians(off), rise_time_s=0.2)
+            return ref, {"kind": "step", "amplitude_deg": amp, "offset_deg": off, "step_time_s": t_step}
+        raise ConfigError(f"reference.kind = {kind!r}: expected manual, sine or step")
+
+    def select_controller(self, client: str, name: Any) -> None:
+        with self._lock:
+            self._control(client)
+            if self.running:
+                raise Refused(409, "a run is going: stop it before choosing another controller")
+            if name not in CONTROLLER_NAMES:
+                raise ConfigError(f"controller = {name!r}: expected one of {', '.join(CONTROLLER_NAMES)}")
+            if name != self.controller.name:
+                self.controller = make_controller(name, self.params, self.plant_kind)
+
+    def start(self, client: str, body: dict[str, Any]) -> dict[str, Any]:
+        """Start a run recording to ``<out>/panel-<UTC time>/``."""
+        with self._lock:
+            self._control(client)
+            if self.running:
+                raise Refused(409, "a run is already going: stop it first")
+            unknown = sorted(set(body) - {"reference", "controller", "duration_s"})
+            if unknown:
+                raise ConfigError(f"{unknown[0]}: unknown field (expected reference, controller, duration_s)")
+            reference, spec = self._make_reference(body.get("reference", {"kind": "manual"}))
+            duration = _num(body, "duration_s", self.default_duration_s)
+            if not 0 < duration <= 86_400:
+                raise ConfigError(f"duration_s = {duration!r}: expected seconds in (0, 86400]")
+            if "controller" in body:
+                self.select_controller(client, body["controller"])
+            rig = self._rig if self._rig is not None else self._factory()
+            self._rig = None
+            stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
+            run_dir = self.out / f"panel-{stamp}"
+            self.controller.reset()
+            rig.configure()
+            try:
+                session = RigSession(
+                    rig,
+                    self.controller,
+                    reference,
+                    duration_s=duration,
+                    rate_hz=self.rate_hz,
+                    out=run_dir,
+                    start_document={**self.start_document, "source": "hamlab panel", "panel_reference": spec},
+                    settings=self.settings,
+                )
+            except BaseException:
+                rig.close()
+                raise
+            self.session, self.reference, self.reference_spec = session, reference, spec
+            self.run_dir, self.result, self.error = run_dir, None, ""
+            self._thread = threading.Thread(
+                target=self._run, args=(session, rig), name="hamlab-panel-session", daemon=True
+            )
+            self._thread.start()
+            return {"run": run_dir.name}
+
+    def _run(self, session: RigSession, rig: Rig) -> None:
+        try:
+            self.result = session.run()
+        except Exception as exc:  # the runner tripped, made the rig safe and logged it
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            rig.close()
+
+    def stop(self, client: str) -> None:
+        """End the run normally at the next sample (the rig ends safe)."""
+        with self._lock:
+            self._control(client)
+            s = self.session
+            if s is None or not self.running:
+                raise Refused(409, "no run is going")
+            if s.recorder is not None:
+                s.recorder.event("operator-stop", self._t_session())
+            s.clock.stop = True
+
+    def estop(self, client: str) -> None:
+        """The e-stop, from any client (no control needed): safe now, the run ends."""
+        with self._lock:
+            s = self.session
+            if s is None or not self.running:
+                return
+            if s.recorder is not None:
+                s.recorder.event("operator-estop", self._t_session(), controlling=client == self.owner)
+        s.estop()
+
+    def set_params(self, client: str, changes: Any) -> dict[str, Any]:
+        if not isinstance(changes, dict) or not changes:
+            raise ConfigError("changes: expected an object of {parameter: value}")
+        with self._lock:
+            self._control(client)
+            for name in changes:
+                if name in READ_ONLY_FIELDS:
+                    raise ConfigError(f"{name}: set by the session (the loop rate); not editable here")
+            before = {k: getattr(self.controller.settings, k, None) for k in changes}
+            self.controller.update(**changes)
+            s = self.session
+            if s is not None and self.running and s.recorder is not None:
+                s.recorder.event(
+                    "param-change",
+                    self._t_session(),
+                    controller=self.controller.name,
+                    before=before,
+                    after=changes,
+                )
+            return dict(self.controller.settings.model_dump())
+
+    def set_reference(self, client: str, body: Any) -> None:
+        if not isinstance(body, dict):
+            raise ConfigError("body: expected an object {angle_deg: number}")
+        a = _num(body, "angle_deg")
+        with self._lock:
+            self._control(client)
+            ref = self.reference
+            if not self.running or not isinstance(ref, RampedReference):
+                raise Refused(409, "no manual run is going: start one with reference kind 'manual'")
+            self._check_angle("angle_deg", math.radians(a), math.radians(a))
+            ref.move_to(math.radians(a), self._t_session())
+            self.reference_spec = {"kind": "manual", "angle_deg": a}
+
+    def close(self) -> None:
+        """End any run (normally) and wait for the rig to be safe and closed."""
+        with self._lock:
+            s, t = self.session, self._thread
+            if s is not None and t is not None and t.is_alive():
+                if s.recorder is not None:
+                    s.recorder.event("operator-stop", self._t_session(), message="the panel is closing")
+                s.clock.stop = True
+        if t is not None:
+            t.join(timeout=30.0)
+        if self._rig is not None:
+            self._rig.close()
+            self._rig = None
+
+    def wait(self, timeout_s: float = 10.0) -> None:
+        t = self._thread
+        if t is not None:
+            t.join(timeout_s)
+
+    # -- reading ----------------------------------------------------------------------
+    def timing(self) -> dict[str, Any]:
+        s = self.session
+        if s is None:
+            return {"lateness_p99_ms": None, "missed_deadlines": 0, "samples": 0}
+        n = max(1, round(s.rate_hz))
+        late = s.clock.lateness_s[-n:]  # a slice of a list the loop appends to
+        return {
+            "lateness_p99_ms": float(np.percentile(np.asarray(late), 99) * 1e3) if late else None,
+            "missed_deadlines": int(s.clock.missed_total),
+            "samples": len(s.rows),
+            "rate_hz": s.rate_hz,
+        }
+
+    def last_trip(self) -> dict[str, Any] | None:
+        s = self.session
+        ev = s.interlocks.event() if s is not None else None
+        if ev is None or s is None:
+            return None
+        detail = ev.detail or s.detail
+        return {
+            "reason": ev.reason,
+            "detail": detail,
+            "t_s": ev.t_s,
+            "signal": ev.signal,
+            "value": ev.value,
+            "limit": ev.limit,
+            "unit": ev.unit,
+            "message": f"{ev.reason}{': ' + detail if detail else ''}",
+        }
+
+    def snapshot(self, client: str = "") -> dict[str, Any]:
+        with self._lock:
+            ref = self.reference
+            return _clean_dict(
+                {
+                    "state": self.state,
+                    "backend": self.backend,
+                    "plant": self.plant_kind,
+                    "trip": self.last_trip(),
+                    "error": self.error,
+                    "timing": self.timing(),
+                    "controller": {
+                        "name": self.controller.name,
+                        "names": list(CONTROLLER_NAMES),
+                        "settings": self.controller.settings.model_dump(),
+                        "fields": settings_fields(self.controller),
+                    },
+                    "reference": {
+                        **self.reference_spec,
+                        "describe": ref.describe() if ref is not None else None,
+                    },
+                    "limits_deg": [math.degrees(v) for v in self._limits()],
+                    "run_dir": None if self.run_dir is None else str(self.run_dir),
+                    "run": None if self.run_dir is None else self.run_dir.name,
+                    "control": {"held": self.owner is not None, "you": bool(client) and client == self.owner},
+                    "runs": self.past_runs(),
+                }
+            )
+
+    def telemetry(self) -> dict[str, Any]:
+        """The samples since the last call, decimated to DISPLAY_RATE_HZ (≤ MAX_POINTS)."""
+        s = self.session
+        msg: dict[str, Any] = {
+            "type": "telemetry",
+            "state": self.state,
+            "run": None if self.run_dir is None else self.run_dir.name,
+            "timing": self.timing(),
+            "trip": self.last_trip(),
+            "held": self.owner is not None,
+        }
+        cols: dict[str, list[float]] = {
+            k: []
+            for k in (
+                "time_s",
+                "reference_deg",
+                "angle_deg",
+                "error_deg",
+                "command",
+                "rod_position_m",
+                "biceps_pressure_pa",
+                "triceps_pressure_pa",
+            )
+        }
+        if s is not None:
+            if s is not self._tele_session:
+                self._tele_session, self._cursor = s, 0
+            n = len(s.rows)
+            start = self._cursor
+            stride = max(1, round(s.rate_hz / DISPLAY_RATE_HZ))
+            first = start + (-start) % stride
+            idx = list(range(first, n, stride))
+            if len(idx) > MAX_POINTS:
+                idx = idx[:: math.ceil(len(idx) / MAX_POINTS)]
+            self._cursor = n
+            rows = s.rows
+            deg = 180.0 / math.pi
+            for i in idx:
+                r = rows[i]
+                cols["time_s"].append(r[0])
+                cols["reference_deg"].append(r[5] * deg)
+                cols["angle_deg"].append(r[7] * deg)
+                cols["error_deg"].append((r[5] - r[7]) * deg)
+                cols["command"].append(r[12])
+                cols["rod_position_m"].append(r[9])
+                cols["biceps_pressure_pa"].append(r[10])
+                cols["triceps_pressure_pa"].append(r[11])
+            msg["command_unit"] = s.rig.input_unit
+        msg["signals"] = cols
+        return _clean_dict(msg)
+
+    def past_runs(self, limit: int = 50) -> list[dict[str, Any]]:
+        """Run directories in the output folder, newest first, with their metrics."""
+        if not self.out.is_dir():
+            return []
+        runs = []
+        for d in sorted(self.out.iterdir(), reverse=True):
+            if not (d.is_dir() and (d / "config.json").is_file()):
+                continue
+            entry: dict[str, Any] = {"name": d.name, "completed": (d / "stop.json").is_file()}
+            for key, name in (("metrics", "metrics.json"), ("stop", "stop.json")):
+                try:
+                    entry[key] = json.loads((d / name).read_text("utf-8"))
+                except (OSError, ValueError):
+                    entry[key] = None
+            stop = entry.pop("stop") or {}
+            entry["stopped_by"] = stop.get("reason")
+            trip = stop.get("trip") or None
+            entry["trip"] = None if trip is None else trip.get("reason")
+            entry["has_signals"] = (d / "signals.csv").is_file()
+            runs.append(entry)
+            if len(runs) >= limit:
+                break
+        return runs
+
+    def run_file(self, name: str, filename: str = "signals.csv") -> Path:
+        """A past run's file, by the run's name (only names the listing holds)."""
+        for d in self.out.iterdir() if self.out.is_dir() else ():
+            if d.name == name and d.is_dir() and (d / filename).is_file():
+                return d / filename
+        raise Refused(404, f"run {name!r}: no such run with {filename} in {self.out}")

@@ -1,0 +1,325 @@
+"""The live front panel: its HTTP API, telemetry over the WebSocket, the control policy
+(one controller, read-only watchers, a run never left unattended), and the page itself in
+a headless browser when Debian's chromium is installed.
+
+Every test runs a real server on a free port over the simulated rig in wall-clock time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import subprocess
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+aiohttp = pytest.importorskip("aiohttp")
+
+from hamlab import load_preset  # noqa: E402
+from hamlab.panel.server import PanelServer  # noqa: E402
+from hamlab.panel.state import Panel  # noqa: E402
+from hamlab.rig.runner import RunnerSettings  # noqa: E402
+from hamlab.rig.simulated import SimulatedRig  # noqa: E402
+
+RIG = load_preset("thesis")
+CALM = RunnerSettings(watchdog_s=0.25)  # generous: a loaded CI machine must not trip it
+
+
+class Client:
+    """A script's view of the API (the same calls the page makes)."""
+
+    def __init__(self, base: str, client: str, token: str | None = None) -> None:
+        self.base, self.client, self.token = base.rstrip("/"), client, token
+
+    def call(self, method: str, path: str, body: Any = None, *, raw: bytes | None = None) -> tuple[int, Any]:
+        headers = {"X-Hamlab-Client": self.client, "Content-Type": "application/json"}
+        if self.token:
+            headers["X-Hamlab-Token"] = self.token
+        data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
+        req = urllib.request.Request(self.base + path, method=method, data=data, headers=headers)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                payload = r.read()
+                status = r.status
+        except urllib.error.HTTPError as e:
+            payload, status = e.read(), e.code
+            e.close()
+        try:
+            return status, json.loads(payload)
+        except ValueError:
+            return status, payload
+
+    def state(self) -> dict[str, Any]:
+        status, s = self.call("GET", "/api/state")
+        assert status == 200, s
+        return s  # type: ignore[no-any-return]
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[PanelServer]:
+    panel = Panel(lambda: SimulatedRig(RIG, plant="twin"), tmp_path / "runs", settings=CALM)
+    srv = PanelServer(panel, "127.0.0.1", 0).start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+        panel.close()
+
+
+def _base(srv: PanelServer) -> str:
+    return f"http://127.0.0.1:{srv.port}"
+
+
+def _wait(cond: Any, timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _start_manual(c: Client, srv: PanelServer, **extra: Any) -> None:
+    status, body = c.call("POST", "/api/start", {"reference": {"kind": "manual", "angle_deg": 0.0}, **extra})
+    assert status == 200, body
+    _wait(lambda: c.state()["timing"]["samples"] > 200, 20.0, "the first samples")
+
+
+def test_api_run_reference_gains_estop_and_past_runs(server: PanelServer) -> None:
+    c = Client(_base(server), "operator")
+    s = c.state()
+    assert s["state"] == "idle" and s["controller"]["name"] == "backstepping"
+    assert {f["name"] for f in s["controller"]["fields"]} >= {"gain", "k1_per_s"}
+    _start_manual(c, server)
+    s = c.state()
+    assert s["state"] == "running" and s["run"].startswith("panel-") and s["control"]["you"]
+    assert Path(s["run_dir"]).name == s["run"]
+    assert s["timing"]["lateness_p99_ms"] is not None and s["timing"]["missed_deadlines"] >= 0
+
+    # move the manual reference: the loop follows (ramped, no trip)
+    assert c.call("POST", "/api/reference", {"angle_deg": 10.0})[0] == 200
+    time.sleep(1.5)
+    panel = server.panel
+    assert panel.session is not None
+    assert abs(panel.session.rows[-1][5] - 0.1745) < 0.01  # the reference reached 10°
+    assert c.state()["reference"]["angle_deg"] == 10.0
+
+    # a gain change shows in the state and is logged
+    status, body = c.call("POST", "/api/params", {"changes": {"gain": 12.5}})
+    assert status == 200, body
+    assert c.state()["controller"]["settings"]["gain"] == 12.5
+    # a bad gain: 400, one line naming the field, nothing changed
+    status, body = c.call("POST", "/api/params", {"changes": {"gain": -3}})
+    assert status == 400 and "gain" in body["error"] and "\n" not in body["error"]
+    status, body = c.call("POST", "/api/params", {"changes": {"no_such_gain": 1.0}})
+    assert status == 400 and "no_such_gain" in body["error"]
+    assert c.state()["controller"]["settings"]["gain"] == 12.5
+    # bad JSON and bad values: 400 with a message naming the field, never a traceback
+    status, body = c.call("POST", "/api/reference", raw=b"{not json")
+    assert status == 400 and "JSON" in body["error"]
+    status, body = c.call("POST", "/api/reference", {"angle_deg": "ten"})
+    assert status == 400 and "angle_deg" in body["error"]
+    status, body = c.call("POST", "/api/reference", {"angle_deg": 80.0})
+    assert status == 400 and "outside" in body["error"]
+    assert c.state()["state"] == "running"
+
+    # e-stop: tripped, with the reason
+    assert c.call("POST", "/api/estop", {})[0] == 200
+    _wait(lambda: not panel.running, 5.0, "the run to end")
+    s = c.state()
+    assert s["state"] == "tripped" and s["trip"]["reason"] == "e-stop pressed"
+    run_dir = Path(s["run_dir"])
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    assert "param-change" in kinds and "operator-estop" in kinds and "trip" in kinds
+    change = next(e for e in events if e["event"] == "param-change")
+    assert change["after"] == {"gain": 12.5} and change["before"] == {"gain": 10.0}
+
+    # a second run (a sine), stopped normally: both listed with their metrics
+    status, body = c.call(
+        "POST", "/api/start", {"reference": {"kind": "sine", "amplitude_deg": 10, "frequency_hz": 0.5}}
+    )
+    assert status == 200, body
+    _wait(lambda: c.state()["timing"]["samples"] > 1500, 20.0, "1.5 s of samples")
+    assert c.call("POST", "/api/stop", {})[0] == 200
+    _wait(lambda: not panel.running, 5.0, "the run to stop")
+    s = c.state()
+    assert s["state"] == "idle" and s["trip"] is None
+    runs = s["runs"]
+    assert len(runs) == 2 and all(r["completed"] for r in runs)
+    assert runs[0]["name"] == s["run"] and runs[0]["trip"] is None
+    assert runs[0]["metrics"]["max_error_deg"] is not None and runs[0]["metrics"]["max_error_deg"] < 5.0
+    assert runs[1]["trip"] == "e-stop pressed"
+    # download a past run's signals
+    with urllib.request.urlopen(f"{_base(server)}/api/runs/{runs[1]['name']}/signals.csv") as r:
+        head = r.read().decode().splitlines()
+    assert head[0].startswith("time_s,lateness_s") and len(head) > 100
+    assert c.call("GET", "/api/runs/..%2F..%2Fetc/signals.csv")[0] == 404
+
+
+def test_start_refuses_bad_bodies_with_one_line(server: PanelServer) -> None:
+    c = Client(_base(server), "operator")
+    cases = [
+        ({"reference": {"kind": "ramp"}}, "reference.kind"),
+        ({"reference": {"kind": "sine", "amplitude_deg": 60}}, "outside"),
+        ({"reference": {"kind": "sine", "frequency_hz": -1}}, "frequency_hz"),
+        ({"controller": "lqr"}, "controller"),
+        ({"duration_s": "long"}, "duration_s"),
+        ({"speed": 3}, "speed"),
+    ]
+    for body, word in cases:
+        status, reply = c.call("POST", "/api/start", body)
+        assert status == 400 and word in reply["error"], (body, reply)
+    assert c.call("POST", "/api/start", raw=b"[1, 2]")[1]["error"] == "body: expected a JSON object"
+    assert c.state()["state"] == "idle"
+
+
+async def _count_messages(url: str, seconds: float) -> list[dict[str, Any]]:
+    got: list[dict[str, Any]] = []
+    async with aiohttp.ClientSession() as http, http.ws_connect(url) as ws:
+        t_end = asyncio.get_running_loop().time() + seconds
+        while (left := t_end - asyncio.get_running_loop().time()) > 0:
+            try:
+                msg = await asyncio.wait_for(ws.receive(), timeout=left)
+            except TimeoutError:
+                break
+            if msg.type == aiohttp.WSMsgType.TEXT:
+                got.append(json.loads(msg.data))
+    return got
+
+
+def test_websocket_streams_telemetry_at_20_per_second_or_more(server: PanelServer) -> None:
+    c = Client(_base(server), "operator")
+    _start_manual(c, server)
+    ws_url = f"ws://127.0.0.1:{server.port}/api/ws?client=watcher"
+    got = asyncio.run(_count_messages(ws_url, 2.0))
+    telemetry = [m for m in got if m["type"] == "telemetry"]
+    assert len(telemetry) / 2.0 >= 20.0, len(telemetry)
+    points = [len(m["signals"]["time_s"]) for m in telemetry]
+    assert max(points) <= 200 and sum(points) > 100
+    t = [x for m in telemetry for x in m["signals"]["time_s"]]
+    assert t == sorted(t) and len(set(t)) == len(t)  # every sample once, in order
+    last = telemetry[-1]
+    assert last["state"] == "running" and not last["you_control"] and last["held"]
+    assert last["signals"]["biceps_pressure_pa"][-1] > 0  # the twin's line pressures
+    assert c.call("POST", "/api/stop", {})[0] == 200
+
+
+def test_two_clients_the_second_is_read_only(server: PanelServer) -> None:
+    first, second = Client(_base(server), "first"), Client(_base(server), "second")
+    assert first.call("POST", "/api/claim", {})[0] == 200
+    status, body = second.call("POST", "/api/claim", {})
+    assert status == 403 and "read-only" in body["error"]
+    assert second.call("POST", "/api/start", {})[0] == 403
+    _start_manual(first, server)
+    for path, body in (
+        ("/api/reference", {"angle_deg": 5.0}),
+        ("/api/params", {"changes": {"gain": 11.0}}),
+        ("/api/stop", {}),
+        ("/api/controller", {"name": "pid"}),
+    ):
+        assert second.call("POST", path, body)[0] == 403, path
+    s2 = second.state()
+    assert s2["state"] == "running" and s2["control"] == {"held": True, "you": False}
+    assert first.state()["control"]["you"]
+    # released, the second may take control (and stop the run)
+    assert first.call("POST", "/api/release", {})[0] == 200
+    assert second.call("POST", "/api/stop", {})[0] == 200
+    _wait(lambda: not server.panel.running, 5.0, "the run to stop")
+    assert second.state()["state"] == "idle"
+
+
+async def _hold_socket(url: str, seconds: float) -> None:
+    async with aiohttp.ClientSession() as http, http.ws_connect(url) as ws:
+        t_end = asyncio.get_running_loop().time() + seconds
+        while asyncio.get_running_loop().time() < t_end:
+            await ws.receive(timeout=1.0)
+
+
+def test_a_gone_controller_stops_the_run_after_2_s(server: PanelServer) -> None:
+    c = Client(_base(server), "tab")
+    _start_manual(c, server)
+    # its WebSocket open and no API call for 3 s: present, still running
+    asyncio.run(_hold_socket(f"ws://127.0.0.1:{server.port}/api/ws?client=tab", 3.0))
+    assert server.panel.running and server.panel.session is not None
+    assert not server.panel.session.interlocks.tripped
+    t_closed = time.monotonic()
+    # the tab closes: within 2 s (+ a tick) the run is stopped safely, the reason logged
+    _wait(lambda: not server.panel.running, 4.0, "the unattended run to stop")
+    gone_after = time.monotonic() - t_closed
+    assert 1.9 <= gone_after <= 3.5, gone_after
+    s = Client(_base(server), "watcher").state()
+    assert s["state"] == "tripped" and "controlling client was gone" in s["trip"]["detail"]
+    assert s["control"]["held"] is False  # control is free again
+    events = [json.loads(x) for x in (Path(s["run_dir"]) / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "controller-gone" for e in events)
+    assert server.panel.session.rig.last_command == 0.0  # the safe command
+
+
+def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
+    panel = Panel(lambda: SimulatedRig(RIG), tmp_path / "runs", settings=CALM)
+    srv = PanelServer(panel, "127.0.0.1", 0, token="s3cret").start()
+    try:
+        assert Client(_base(srv), "x").call("GET", "/api/state")[0] == 401
+        assert Client(_base(srv), "x", token="s3cret").call("GET", "/api/state")[0] == 200
+        assert "token=s3cret" in srv.url
+    finally:
+        srv.stop()
+        panel.close()
+
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+
+@pytest.mark.skipif(
+    not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed (apt-get install chromium)"
+)
+def test_the_page_renders_state_and_plots_in_a_headless_browser(tmp_path: Path) -> None:
+    # Chromium starting loads both cores: a slower, lenient loop so that it does not trip.
+    lenient = RunnerSettings(watchdog_s=0.5, max_missed_in_window=95)
+    panel = Panel(lambda: SimulatedRig(RIG, rate_hz=100.0), tmp_path / "runs", settings=lenient)
+    server = PanelServer(panel, "127.0.0.1", 0).start()
+    try:
+        _run_page(server, tmp_path)
+    finally:
+        server.stop()
+        panel.close()
+
+
+def _run_page(server: PanelServer, tmp_path: Path) -> None:
+    c = Client(_base(server), "script")
+    status, body = c.call(
+        "POST", "/api/start", {"reference": {"kind": "sine", "amplitude_deg": 10, "frequency_hz": 0.5}}
+    )
+    assert status == 200, body
+    _wait(lambda: c.state()["timing"]["samples"] > 20, 20.0, "the first samples")
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        f"--user-data-dir={tmp_path / 'chromium'}",
+        "--virtual-time-budget=4000",
+        "--dump-dom",
+        _base(server) + "/",
+    ]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=40, check=False).stdout
+    c.call("POST", "/api/stop", {})
+    assert 'data-state="running"' in dom, dom[:2000]
+    assert "read-only: another client controls the rig" in dom  # the script holds control
+    import re
+
+    points = [int(n) for n in re.findall(r'id="plot-angle"[^>]*data-points="(\d+)"', dom)]
+    assert points and points[0] > 0, dom[:3000]
+    assert re.search(r'data-messages="(\d+)"', dom)
