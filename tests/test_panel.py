@@ -8,9 +8,11 @@ Every test runs a real server on a free port over the simulated rig in wall-cloc
 from __future__ import annotations
 
 import asyncio
+import faulthandler
 import json
 import shutil
 import subprocess
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -83,6 +85,7 @@ def _wait(cond: Any, timeout_s: float, what: str) -> None:
         if cond():
             return
         time.sleep(0.05)
+    faulthandler.dump_traceback(sys.stderr)  # where the threads are, for a timed-out wait
     raise AssertionError(f"timed out waiting for {what}")
 
 
