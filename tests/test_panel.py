@@ -66,7 +66,8 @@ class Client:
 
 @pytest.fixture
 def server(tmp_path: Path) -> Iterator[PanelServer]:
-    panel = Panel(lambda: SimulatedRig(RIG, plant="twin"), tmp_path / "runs", settings=CALM)
+    # 200 Hz: the rig loop shares the GIL with the server and the test's clients
+    panel = Panel(lambda: SimulatedRig(RIG, plant="twin", rate_hz=200.0), tmp_path / "runs", settings=CALM)
     srv = PanelServer(panel, "127.0.0.1", 0).start()
     try:
         yield srv
@@ -201,7 +202,8 @@ async def _count_messages(url: str, seconds: float) -> list[dict[str, Any]]:
 def test_websocket_streams_telemetry_at_20_per_second_or_more(server: PanelServer) -> None:
     c = Client(_base(server), "operator")
     _start_manual(c, server)
-    ws_url = f"ws://127.0.0.1:{server.port}/api/ws?client=watcher"
+    # the operator's own page: its socket keeps it present (a watcher's would not)
+    ws_url = f"ws://127.0.0.1:{server.port}/api/ws?client=operator"
     got = asyncio.run(_count_messages(ws_url, 2.0))
     telemetry = [m for m in got if m["type"] == "telemetry"]
     assert len(telemetry) / 2.0 >= 20.0, len(telemetry)
@@ -210,7 +212,7 @@ def test_websocket_streams_telemetry_at_20_per_second_or_more(server: PanelServe
     t = [x for m in telemetry for x in m["signals"]["time_s"]]
     assert t == sorted(t) and len(set(t)) == len(t)  # every sample once, in order
     last = telemetry[-1]
-    assert last["state"] == "running" and not last["you_control"] and last["held"]
+    assert last["state"] == "running" and last["you_control"] and last["held"]
     assert last["signals"]["biceps_pressure_pa"][-1] > 0  # the twin's line pressures
     assert c.call("POST", "/api/stop", {})[0] == 200
 
@@ -267,7 +269,7 @@ def test_a_gone_controller_stops_the_run_after_2_s(server: PanelServer) -> None:
 
 
 def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
-    panel = Panel(lambda: SimulatedRig(RIG), tmp_path / "runs", settings=CALM)
+    panel = Panel(lambda: SimulatedRig(RIG, rate_hz=200.0), tmp_path / "runs", settings=CALM)
     srv = PanelServer(panel, "127.0.0.1", 0, token="s3cret").start()
     try:
         assert Client(_base(srv), "x").call("GET", "/api/state")[0] == 401
