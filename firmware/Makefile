@@ -4,6 +4,9 @@
 #   make avr     build/avr/hamlab.hex, size report; fails if it does not fit the Uno
 #   make native  build/native/libhamlab_fw.so, the core for the emulator and the tests
 #   make test    build and run the native C unit tests of the core
+#   make fuzz    build the core and a seeded fuzzer of its receive path with
+#                AddressSanitizer and UndefinedBehaviorSanitizer, and run it
+#                (FUZZ_SEED=1 FUZZ_FRAMES=200000 by default); any finding aborts
 
 CORE_SRC := core/crc16.c core/cobs.c core/protocol.c core/core.c
 CORE_HDR := $(wildcard core/*.h)
@@ -13,6 +16,11 @@ ifeq ($(origin CC),default)
 CC := gcc
 endif
 NATIVE_CFLAGS := -std=c99 -O2 -Wall -Wextra -Werror -pedantic -Wshadow -Wconversion -Wstrict-prototypes
+
+SANITIZE_CFLAGS := -std=c99 -O1 -g -fno-omit-frame-pointer -Wall -Wextra -Werror -pedantic \
+	-fsanitize=address,undefined -fno-sanitize-recover=all
+FUZZ_SEED ?= 1
+FUZZ_FRAMES ?= 200000
 
 AVR_CC := avr-gcc
 AVR_OBJCOPY := avr-objcopy
@@ -30,7 +38,7 @@ FLASH_MAX := 32256
 RAM_MAX := 2048
 STACK_RESERVE := 384
 
-.PHONY: all avr native test clean
+.PHONY: all avr native test fuzz clean
 all: native test avr
 
 $(BUILD)/native/libhamlab_fw.so: $(CORE_SRC) $(CORE_HDR) native/roundtrip.c
@@ -45,6 +53,14 @@ $(BUILD)/native/test_core: $(CORE_SRC) $(CORE_HDR) tests/test_core.c
 
 test: $(BUILD)/native/test_core
 	./$(BUILD)/native/test_core
+
+$(BUILD)/sanitize/fuzz_core: $(CORE_SRC) $(CORE_HDR) tests/fuzz_core.c
+	@mkdir -p $(dir $@)
+	$(CC) $(SANITIZE_CFLAGS) -o $@ $(CORE_SRC) tests/fuzz_core.c
+
+fuzz: $(BUILD)/sanitize/fuzz_core
+	ASAN_OPTIONS=abort_on_error=1:detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 \
+		./$(BUILD)/sanitize/fuzz_core $(FUZZ_SEED) $(FUZZ_FRAMES)
 
 $(BUILD)/avr/hamlab.elf: $(CORE_SRC) $(CORE_HDR) avr/main.c
 	@mkdir -p $(dir $@)

@@ -38,6 +38,46 @@ def test_c_unit_tests_pass() -> None:
     assert re.search(r"\d+ checks, 0 failures", proc.stdout)
 
 
+def _sanitizers_missing(tmp: Path) -> str | None:
+    """Why the C compiler cannot build and run a program with ASan and UBSan, or None."""
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        return f"no C compiler {cc!r} on PATH"
+    src, exe = tmp / "s.c", tmp / "s"
+    src.write_text("int main(void) { return 0; }\n")
+    build = subprocess.run(
+        [cc, "-fsanitize=address,undefined", "-o", str(exe), str(src)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if build.returncode != 0:
+        return f"{cc} lacks -fsanitize=address,undefined: {build.stderr.strip().splitlines()[-1:]}"
+    run = subprocess.run([str(exe)], capture_output=True, text=True, check=False)
+    if run.returncode != 0:  # e.g. ASan cannot reserve its shadow memory in this sandbox
+        return f"a sanitized program does not run here: {run.stderr.strip()[:200]}"
+    return None
+
+
+def test_the_core_survives_200k_fuzzed_frames_under_asan_and_ubsan(tmp_path: Path) -> None:
+    why = _sanitizers_missing(tmp_path)
+    if why is not None:
+        pytest.skip(why)
+    proc = _make("-B", "fuzz", "FUZZ_SEED=20240611", "FUZZ_FRAMES=200000")
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    assert "fuzz: 200000 frames, seed 20240611, 0 failures" in out
+    assert "ERROR: AddressSanitizer" not in out and "runtime error" not in out
+    counted = {
+        m[1]: (int(m[2]), int(m[3]))
+        for m in re.finditer(r"^(\S.*?)\s+(\d+) sent,\s+(\d+) counted", out, re.M)
+    }
+    for kind in ("bad CRC", "wrong version", "wrong length", "too long"):
+        sent, bad = counted[kind]
+        assert sent > 10_000 and bad == sent, kind
+    assert counted["valid"][1] == counted["unknown type"][1] == 0
+
+
 def test_native_library_builds_warning_free() -> None:
     proc = _make("-B", "native")  # -Wall -Wextra -Werror -pedantic -Wconversion
     assert proc.returncode == 0, proc.stderr

@@ -8,6 +8,7 @@ telemetry's time_us), host-side bounds are loose, so a loaded machine does not f
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Iterator
@@ -18,6 +19,7 @@ from hamlab import load_preset
 from hamlab.control.signals import M_OMEGA, M_PB, M_PT, M_ROD, M_THETA
 from hamlab.errors import ConfigError, HardwareError, SafetyTrip
 from hamlab.params import RigParams
+from hamlab.rig import protocol as P  # noqa: N812 (the protocol namespace, short)
 from hamlab.rig import serial_link
 from hamlab.rig.counts import SensorScaling
 from hamlab.rig.emulator import Emulator
@@ -79,13 +81,46 @@ def test_safety_limits_become_the_last_counts_inside_them(rig: RigParams) -> Non
     ("kw", "match"),
     [
         ({"rate_hz": 300}, "rate_hz = 300 must be an integer dividing 1000"),
-        ({"rate_hz": 500}, "rate_hz = 500 must be at most 250"),
+        (
+            {"rate_hz": 500, "baudrate": 115200},
+            r"rate_hz = 500 at 115200 baud: one 40-byte telemetry frame per sample is 20000 B/s, "
+            r"174% of the line's 11520 B/s \(at most 80%\)",
+        ),
+        ({"baudrate": 0}, "baudrate = 0 must be a positive integer"),
         ({"watchdog_ms": 2}, "watchdog_ms = 2 must be in"),
     ],
 )
 def test_bad_settings_fail_before_the_port_is_opened(rig: RigParams, kw: dict[str, int], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         SerialRig("/dev/null", rig, **kw)
+
+
+@pytest.mark.parametrize(("rate", "baud"), [(1000, 1_000_000), (500, 1_000_000), (200, 115200)])
+def test_rates_within_the_line_budget_are_accepted(rig: RigParams, rate: int, baud: int) -> None:
+    r = SerialRig("/dev/null", rig, rate_hz=rate, baudrate=baud)
+    assert r.config.sample_rate_hz == rate and r.config.telemetry_divider == 1
+    assert r.baudrate == baud and r.telemetry_timeout_s == pytest.approx(3 / rate)
+
+
+def test_the_default_baud_is_the_firmwares_1_mbaud() -> None:
+    assert serial_link.DEFAULT_BAUD == P.LINK_BAUD == 1_000_000
+    # One telemetry frame (the longest periodic frame) is 40 bytes on the wire.
+    t = P.Telemetry(2**32 - 1, (1023,) * 4, P.Status(0xFF), P.Fault(0xFF), 0xFFFF, -1, *(0xFFFF,) * 6)
+    assert len(P.encode(t, 0xFFFF)) == P.TELEMETRY_WIRE_BYTES == 40
+    assert P.line_load(1000, 1_000_000) == pytest.approx(0.4)
+    assert P.MAX_TELEMETRY_HZ == 1000 and P.line_telemetry_hz(115200) == 230
+
+
+def test_a_1_khz_exchange_runs_through_the_emulator(emulator: Emulator, rig: RigParams) -> None:
+    with SerialRig(emulator.port, rig, rate_hz=1000, telemetry_timeout_s=0.25) as r:
+        frames = _drive(r, 3.0, 0.5)
+        stats = r.link_stats
+    # Device time: one frame a millisecond (the emulator's samples jitter on a loaded host).
+    dt = [(b.time_us - a.time_us) % 2**32 for a, b in itertools.pairwise(frames)]
+    span_ms = ((frames[-1].time_us - frames[0].time_us) % 2**32) / 1e3
+    assert len(frames) >= 100 and sorted(dt)[len(dt) // 2] <= 1500
+    assert stats["host_crc_errors"] == stats["device_crc_errors"] == stats["device_tx_dropped"] == 0
+    assert stats["telemetry_read"] + stats["telemetry_skipped"] >= 0.5 * span_ms
 
 
 def test_position_mode_actuator_is_refused() -> None:

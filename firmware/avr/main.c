@@ -5,7 +5,8 @@
  *   D2  (PD2) e-stop, D3/D4 (PD3/PD4) end-of-travel limit switches: normally-closed
  *       contacts to GND with the internal pull-ups, so a pressed switch or a broken wire
  *       reads high = tripped.
- *   USART0 115200 8N1 (through the Uno's USB bridge)
+ *   USART0 1,000,000 baud 8N1 (CORE_LINK_BAUD), through the Uno's USB bridge (the
+ *       ATmega16U2 at 16 MHz does 1 Mbaud exactly too)
  *
  * Timer2 gives a 1 kHz tick; every period_ms ticks the main loop takes one sample and
  * runs core_tick(). The AVR hardware watchdog (~60 ms) resets a hung firmware; at reset
@@ -21,6 +22,17 @@
 
 #ifndef F_CPU
 #error "F_CPU must be defined (the Makefile passes 16000000UL)"
+#endif
+
+/* Double-speed USART: baud = F_CPU / (8 (UBRR + 1)). At 16 MHz, 1 Mbaud is UBRR 1 with no
+ * error; a baud that does not divide exactly is refused at compile time (the 2 % error
+ * of 115200 at UBRR 16 was tolerable, a silent larger one would not be). */
+#define UBRR_VALUE ((F_CPU / (8UL * CORE_LINK_BAUD)) - 1UL)
+#if (F_CPU % (8UL * CORE_LINK_BAUD)) != 0UL && CORE_LINK_BAUD != 115200UL
+#error "CORE_LINK_BAUD does not divide F_CPU / 8: the USART would run off-baud"
+#endif
+#if UBRR_VALUE > 4095UL
+#error "CORE_LINK_BAUD too low for the USART's 12-bit UBRR"
 #endif
 
 #define PWM_TOP 799u /* 16 MHz / (1 * (799 + 1)) = 20 kHz, above hearing */
@@ -108,11 +120,24 @@ static uint8_t read_inputs(void)
     return in;
 }
 
+/* One byte of the transmit queue into the USART if it has room. At 1 Mbaud a byte
+ * leaves every 10 us, so the queue is also drained while the ADC converts (4 x 104 us a
+ * sample): a 1 kHz telemetry frame (40 bytes, 400 us) fits beside the conversions. */
+static void tx_pump(void)
+{
+    if ((UCSR0A & _BV(UDRE0)) && core_tx_pending(&core) > 0u) {
+        uint8_t b;
+        core_tx_take(&core, &b, 1);
+        UDR0 = b;
+    }
+}
+
 static uint16_t adc_read(uint8_t ch)
 {
     ADMUX = (uint8_t)(_BV(REFS0) | (ch & 0x07u)); /* AVcc reference */
     ADCSRA |= _BV(ADSC);
     while (ADCSRA & _BV(ADSC)) {
+        tx_pump();
     }
     return ADC;
 }
@@ -138,9 +163,9 @@ static void hw_init(void)
     /* ADC: enabled, /128 -> 125 kHz (full 10-bit accuracy), ~104 us per channel. */
     ADCSRA = _BV(ADEN) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
     DIDR0 = 0x0F; /* digital input buffers off on A0..A3 */
-    /* USART0: 115200 8N1, double speed (UBRR 16: +2.1 %, within tolerance). */
+    /* USART0: CORE_LINK_BAUD 8N1, double speed (1 Mbaud: UBRR 1, exact). */
     UCSR0A = _BV(U2X0);
-    UBRR0 = 16;
+    UBRR0 = (uint16_t)UBRR_VALUE;
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
 }
@@ -181,10 +206,6 @@ int main(void)
             period = core_period_us(&core) / 1000UL;
             period_ms = (uint8_t)(period == 0u ? 1u : period);
         }
-        if ((UCSR0A & _BV(UDRE0)) && core_tx_pending(&core) > 0u) {
-            uint8_t b;
-            core_tx_take(&core, &b, 1);
-            UDR0 = b;
-        }
+        tx_pump();
     }
 }

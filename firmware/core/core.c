@@ -136,7 +136,7 @@ static int config_invalid(const proto_config_t *k)
         return 2;
     }
     tel_hz = (uint16_t)(k->sample_rate_hz / k->telemetry_divider);
-    if (tel_hz > CORE_MAX_TELEMETRY_HZ) {
+    if ((uint32_t)tel_hz > (uint32_t)CORE_MAX_TELEMETRY_HZ) {
         return 2;
     }
     if (k->angle_min_counts > CORE_ADC_MAX) {

@@ -17,8 +17,21 @@
 #define CORE_TX_CAP 192u
 #define CORE_MIN_RATE_HZ 10u
 #define CORE_MAX_RATE_HZ 1000u
-/* Telemetry frames are 40 bytes on the wire: 250/s uses 87 % of 115200 baud. */
-#define CORE_MAX_TELEMETRY_HZ 250u
+/* The serial line's baud rate (8N1: 10 bits a byte). The AVR layer sets its USART from
+ * it; the core derives the telemetry budget from it: telemetry frames (the longest, 40
+ * bytes on the wire after COBS and the delimiter) may fill at most 80 % of the line,
+ * the rest is left for FAULT, ACK and NACK frames. At 1 Mbaud: 2000 frames/s, so every
+ * sample rate up to 1 kHz may send one per sample (40 % of the line); at 115200 baud:
+ * 230/s. Override with -DCORE_LINK_BAUD=... for a slower link. */
+#ifndef CORE_LINK_BAUD
+#define CORE_LINK_BAUD 1000000UL
+#endif
+#define CORE_TELEMETRY_WIRE_BYTES 40UL
+#define CORE_LINE_BUDGET_PERCENT 80UL
+#define CORE_LINE_TELEMETRY_HZ \
+    ((CORE_LINK_BAUD / 10UL) * CORE_LINE_BUDGET_PERCENT / 100UL / CORE_TELEMETRY_WIRE_BYTES)
+#define CORE_MAX_TELEMETRY_HZ \
+    (CORE_LINE_TELEMETRY_HZ < CORE_MAX_RATE_HZ ? CORE_LINE_TELEMETRY_HZ : CORE_MAX_RATE_HZ)
 #define CORE_MIN_WATCHDOG_MS 5u
 #define CORE_MAX_WATCHDOG_MS 1000u
 #define CORE_ADC_MAX 1023u

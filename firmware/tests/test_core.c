@@ -403,6 +403,33 @@ static void test_telemetry_layout(void)
     CHECK(t.last_command_seq == (uint16_t)(host_seq - 1u));
 }
 
+/* 1 kHz with one telemetry frame per sample fits the 1 Mbaud line; the frame is the
+ * 40 bytes the budget assumes; every sample sends one. */
+static void test_one_khz_telemetry(void)
+{
+    core_t c;
+    proto_frame_t f;
+    uint8_t b[LEN_CONFIG];
+    uint8_t buf[256];
+    proto_config_t k = default_config();
+    uint32_t now = 0;
+    int i;
+    size_t n;
+    CHECK(CORE_MAX_TELEMETRY_HZ == 1000u);
+    core_init(&c, BOARD_NATIVE, 0);
+    k.sample_rate_hz = 1000;
+    proto_pack_config(&k, b);
+    send_msg(&c, MSG_CONFIG, b, LEN_CONFIG, now);
+    CHECK(last_of(&c, MSG_ACK, &f));
+    CHECK(core_period_us(&c) == 1000u);
+    for (i = 0; i < 10; i++) {
+        core_tick(&c, now += 1000u, mid_adc, 0);
+        n = core_tx_take(&c, buf, sizeof buf);
+        CHECK(n == CORE_TELEMETRY_WIRE_BYTES);
+    }
+    CHECK(c.overruns == 0u && c.tx_dropped == 0u);
+}
+
 int main(void)
 {
     test_crc();
@@ -417,6 +444,7 @@ int main(void)
     test_limits_and_inputs();
     test_sequence_counting();
     test_telemetry_layout();
+    test_one_khz_telemetry();
     printf("%d checks, %d failures\n", checks, failures);
     return failures == 0 ? 0 : 1;
 }

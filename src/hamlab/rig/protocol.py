@@ -36,7 +36,26 @@ Q15_FULL = 32767
 ADC_MAX_COUNTS = 1023
 #: Sample rates the device accepts: divisors of its 1 kHz tick between 10 and 1000 Hz.
 SAMPLE_RATES_HZ = tuple(r for r in range(10, 1001) if 1000 % r == 0)
-MAX_TELEMETRY_HZ = 250
+#: The firmware's serial line, 8N1 (10 bits a byte): 1 Mbaud is exact on a 16 MHz
+#: ATmega328P with the USART's double speed (``CORE_LINK_BAUD`` in firmware/core/core.h).
+LINK_BAUD = 1_000_000
+#: The share of a line one direction's periodic frames may fill (telemetry one way,
+#: commands the other); the rest is for FAULT, ACK and NACK frames and timing slack.
+LINE_BUDGET = 0.8
+BITS_PER_BYTE = 10
+
+
+def wire_bytes(body_len: int) -> int:
+    """Bytes on the wire of a frame with a ``body_len``-byte body: COBS overhead and the
+    delimiter included (the most COBS can add, so a bound for every frame of that size).
+
+    >>> wire_bytes(32), wire_bytes(2)  # telemetry, command
+    (40, 10)
+    """
+    n = HEADER.size + body_len + CRC.size
+    return n + n // 254 + 1 + 1
+
+
 #: A device frame this far behind the last one is a device restart, not a reordering.
 RESYNC_WINDOW = 64
 
@@ -297,6 +316,34 @@ BODY_LEN = {
     MsgType.ACK: _ACK.size,
     MsgType.NACK: _NACK.size,
 }
+
+#: Telemetry is the longest periodic frame (40 bytes on the wire), COMMAND the host's (10).
+TELEMETRY_WIRE_BYTES = wire_bytes(BODY_LEN[MsgType.TELEMETRY])
+COMMAND_WIRE_BYTES = wire_bytes(BODY_LEN[MsgType.COMMAND])
+
+
+def line_telemetry_hz(baud: int) -> int:
+    """The most telemetry frames a second ``baud`` carries within :data:`LINE_BUDGET`.
+
+    >>> line_telemetry_hz(1_000_000), line_telemetry_hz(115_200)
+    (2000, 230)
+    """
+    return int(baud / BITS_PER_BYTE * LINE_BUDGET) // TELEMETRY_WIRE_BYTES
+
+
+#: The most telemetry frames a second the firmware sends: one per sample at 1 kHz fits
+#: its 1 Mbaud line (40 % of it), so the cap is the sample rate's.
+MAX_TELEMETRY_HZ = min(1000, line_telemetry_hz(LINK_BAUD))
+
+
+def line_load(rate_hz: float, baud: int) -> float:
+    """The busier direction's share of a ``baud`` line at one telemetry frame and one
+    COMMAND per sample (compare with :data:`LINE_BUDGET`).
+
+    >>> round(line_load(1000, 1_000_000), 3), round(line_load(200, 115_200), 3)
+    (0.4, 0.694)
+    """
+    return rate_hz * max(TELEMETRY_WIRE_BYTES, COMMAND_WIRE_BYTES) * BITS_PER_BYTE / baud
 
 
 def _type_name(t: int) -> str:

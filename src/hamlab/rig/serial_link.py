@@ -28,6 +28,7 @@ from typing import Any, Protocol
 
 from hamlab.errors import ConfigError, HardwareError
 from hamlab.rig.protocol import (
+    LINK_BAUD,
     PROTOCOL_VERSION,
     Ack,
     Arm,
@@ -46,7 +47,8 @@ from hamlab.rig.protocol import (
     encode,
 )
 
-DEFAULT_BAUD = 115200
+#: The firmware's line rate (a pty ignores it).
+DEFAULT_BAUD = LINK_BAUD
 
 
 class ByteStream(Protocol):

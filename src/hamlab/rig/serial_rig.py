@@ -49,10 +49,13 @@ from hamlab.params.models import RigParams
 from hamlab.rig.base import FloatArray, Rig, RigReading
 from hamlab.rig.counts import ADC_MAX_COUNTS, SensorScaling
 from hamlab.rig.protocol import (
+    BITS_PER_BYTE,
+    LINE_BUDGET,
     MAX_TELEMETRY_HZ,
     PROTOCOL_VERSION,
     Q15_FULL,
     SAMPLE_RATES_HZ,
+    TELEMETRY_WIRE_BYTES,
     Channel,
     Config,
     Fault,
@@ -60,6 +63,7 @@ from hamlab.rig.protocol import (
     LinkStats,
     Status,
     Telemetry,
+    line_load,
 )
 from hamlab.rig.serial_link import DEFAULT_BAUD, SerialLink
 
@@ -139,10 +143,18 @@ class SerialRig(Rig):
             )
         if isinstance(rate_hz, bool) or not isinstance(rate_hz, int) or rate_hz not in SAMPLE_RATES_HZ:
             raise ConfigError(f"serial rig rate_hz = {rate_hz!r} must be an integer dividing 1000, >= 10")
-        if rate_hz > MAX_TELEMETRY_HZ:
+        if rate_hz > MAX_TELEMETRY_HZ:  # pragma: no cover - every protocol rate is <= 1000
+            raise ConfigError(f"serial rig rate_hz = {rate_hz} must be at most {MAX_TELEMETRY_HZ}")
+        if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
+            raise ConfigError(f"serial rig baudrate = {baudrate!r} must be a positive integer")
+        load = line_load(rate_hz, baudrate)
+        if load > LINE_BUDGET:
+            need = rate_hz * TELEMETRY_WIRE_BYTES
             raise ConfigError(
-                f"serial rig rate_hz = {rate_hz} must be at most {MAX_TELEMETRY_HZ} "
-                "(one telemetry frame per sample on a 115200-baud line)"
+                f"serial rig rate_hz = {rate_hz} at {baudrate} baud: one {TELEMETRY_WIRE_BYTES}-byte "
+                f"telemetry frame per sample is {need} B/s, {load:.0%} of the line's "
+                f"{baudrate // BITS_PER_BYTE} B/s (at most {LINE_BUDGET:.0%}); lower the rate or "
+                f"raise the baud (the firmware runs at {DEFAULT_BAUD})"
             )
         supply = actuator.supply_voltage_v
         super().__init__(
