@@ -21,6 +21,7 @@ import select
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,8 @@ class EmulatorSnapshot:
     output_q15: int
     adc: tuple[int, int, int, int]
     samples: int
+    status: int = 0  # the core's status bits after this sample (ARMED, ...)
+    faults: int = 0  # the core's latched fault bits
 
 
 class Emulator:
@@ -58,10 +61,18 @@ class Emulator:
 
     ``start()`` opens the pty and a thread; ``port`` is the path to open; ``stop()`` (or
     leaving the ``with`` block) ends it. ``estop`` and ``limit_switch`` set the switch
-    inputs, as a test bench would.
+    inputs, as a test bench would. ``history`` keeps the last ``history`` samples'
+    snapshots (device time, output, status), so a test can see what the board did
+    between two looks.
     """
 
-    def __init__(self, params: RigParams | None = None, *, scaling: SensorScaling | None = None) -> None:
+    def __init__(
+        self,
+        params: RigParams | None = None,
+        *,
+        scaling: SensorScaling | None = None,
+        history: int = 0,
+    ) -> None:
         self.params = params if params is not None else load_preset("thesis")
         self.scaling = scaling if scaling is not None else SensorScaling.from_params(self.params)
         self.plant = TwinPlant(self.params)
@@ -81,6 +92,8 @@ class Emulator:
         self._lock = threading.Lock()
         self._error: BaseException | None = None
         self._snapshot = EmulatorSnapshot(0.0, self.plant.reset(), 0.0, 0, (0, 0, 0, 0), 0)
+        self._history: deque[EmulatorSnapshot] = deque(maxlen=max(1, history))
+        self._keep_history = history > 0
 
     # -- lifecycle -----------------------------------------------------------------
     def start(self) -> str:
@@ -136,6 +149,11 @@ class Emulator:
         with self._lock:
             return self._snapshot
 
+    def history(self) -> list[EmulatorSnapshot]:
+        """The last samples' snapshots, oldest first (empty unless ``history`` was set)."""
+        with self._lock:
+            return list(self._history) if self._keep_history else []
+
     # -- the device ------------------------------------------------------------------
     def _adc(self, x: npt.NDArray[np.float64]) -> tuple[int, int, int, int]:
         s = self.scaling
@@ -187,8 +205,11 @@ class Emulator:
                 out = core.tick(now_us, adc, inputs)
                 voltage = out / Q15_FULL * self.supply_v
                 samples += 1
+                snap = EmulatorSnapshot(now - t0, x, voltage, out, adc, samples, core.status, core.faults)
                 with self._lock:
-                    self._snapshot = EmulatorSnapshot(now - t0, x, voltage, out, adc, samples)
+                    self._snapshot = snap
+                    if self._keep_history:
+                        self._history.append(snap)
                 period = core.period_us / 1e6
                 next_tick += period
                 if next_tick < now - 5 * period:  # far behind (debugger, suspended): re-anchor

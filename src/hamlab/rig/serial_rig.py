@@ -67,11 +67,14 @@ from hamlab.rig.protocol import (
 )
 from hamlab.rig.serial_link import DEFAULT_BAUD, SerialLink
 
-#: The default loop rate. 200 Hz divides the board's 1 kHz tick; one 40-byte telemetry
-#: frame per sample is 8 kB/s, 69 % of a 115200-baud line (250 Hz, the next rate the
-#: protocol allows, would be 87 % and leave little room for FAULT and ACK frames). Five ms
-#: is 8 samples per period of the 25 Hz velocity filter and 4 per actuator time constant
+#: The default loop rate. The line allows up to 1 kHz (a 40-byte telemetry frame per
+#: sample at 1 Mbaud is 40 % of it; see ``protocol.line_load``), but the default stays
+#: 200 Hz: the host loop is Python, and at 1 kHz against the emulator it missed 21 of 100
+#: deadlines and tripped on a loaded 2-core machine (500 Hz held in one run and missed
+#: deadlines in another, with the emulator in the same process). Five ms is still 8
+#: samples per period of the 25 Hz velocity filter and 4 per actuator time constant
 #: (20 ms), and the 50 ms watchdog is 10 samples, so one late host sample never trips it.
+#: Pass ``rate_hz=500`` or ``1000`` where the host keeps up.
 DEFAULT_RATE_HZ = 200
 #: Telemetry periods ``read()`` waits for a frame before the link counts as lost.
 TELEMETRY_TIMEOUT_PERIODS = 3
@@ -111,11 +114,12 @@ class SerialRig(Rig):
     params
         The rig preset: sensor scaling, actuator supply and stroke, safety limits.
     rate_hz
-        Sample and telemetry rate: one of the board's rates (divides 1000) up to 250 Hz.
+        Sample and telemetry rate: one of the board's rates (divides 1000, up to 1000 Hz)
+        whose telemetry fits the line budget at ``baudrate`` (80 % of the line).
     watchdog_ms
         The board's command watchdog (5..1000 ms).
     baudrate
-        The port's baud rate (the firmware runs at 115200; a pty ignores it).
+        The port's baud rate (the firmware runs at 1,000,000; a pty ignores it).
     telemetry_timeout_s
         How long ``read()`` waits for a frame (default: three sample periods).
     reply_timeout_s
