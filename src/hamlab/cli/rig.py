@@ -27,7 +27,7 @@ def rig() -> None:
 def emulate(preset: str, print_port: bool) -> None:
     """Run the firmware core on a simulated rig behind a pseudo-terminal until Ctrl-C.
 
-    Open the printed path as the board's serial port (115200 baud is accepted and
+    Open the printed path as the board's serial port (any baud rate is accepted and
     ignored). The plant is the rig twin of PRESET, advancing in real time.
     """
     from hamlab.params.presets import load_preset
@@ -78,7 +78,14 @@ _SIM_PLANT = click.option(
 )
 
 
-def _make_rig(backend: str, rig_file: str, preset: str, plant: str, faults: tuple[str, ...] = ()) -> Any:
+def _make_rig(
+    backend: str,
+    rig_file: str,
+    preset: str,
+    plant: str,
+    faults: tuple[str, ...] = (),
+    rate_hz: float | None = None,
+) -> Any:
     """The rig a --backend names (one line for a bad name, a missing driver, bad wiring)."""
     from hamlab.errors import ConfigError
     from hamlab.params.presets import load_preset
@@ -88,7 +95,10 @@ def _make_rig(backend: str, rig_file: str, preset: str, plant: str, faults: tupl
     if backend == "sim":
         from hamlab.rig.simulated import Fault, SimulatedRig
 
-        return SimulatedRig(load_preset(preset), plant=plant, faults=tuple(Fault.parse(f) for f in faults))
+        fs = tuple(Fault.parse(f) for f in faults)
+        if rate_hz is None:
+            return SimulatedRig(load_preset(preset), plant=plant, faults=fs)
+        return SimulatedRig(load_preset(preset), plant=plant, faults=fs, rate_hz=rate_hz)
     if backend == "nidaqmx":
         from hamlab.rig.ni import NiDaqRig
 
@@ -100,7 +110,10 @@ def _make_rig(backend: str, rig_file: str, preset: str, plant: str, faults: tupl
             raise ConfigError(
                 f"the serial backend needs pyserial: pip install 'hamlab[serial]' ({exc})"
             ) from None
-        return SerialRig(backend.removeprefix("serial:"), load_preset(preset))
+        port = backend.removeprefix("serial:")
+        if rate_hz is None:
+            return SerialRig(port, load_preset(preset))
+        return SerialRig(port, load_preset(preset), rate_hz=round(rate_hz))  # the device samples at it
     raise click.BadParameter(f"{backend!r}: expected sim, nidaqmx or serial:PORT", param_hint="'--backend'")
 
 
@@ -183,7 +196,7 @@ def run_cmd(
             f"{proto.name!r} is a sweep; a rig run takes one reference", param_hint="PROTOCOL"
         )
     label, reference = runs[0]
-    the_rig = _make_rig(backend, rig_file, preset, plant, faults)
+    the_rig = _make_rig(backend, rig_file, preset, plant, faults, rate)
     if out is None:
         out = Path("runs") / f"rig-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S%f')}"
     ctrl = make_controller(controller, the_rig.params, the_rig.plant_kind)
