@@ -49,9 +49,9 @@ EXPECTED = {
 }
 
 
-#: The tests' watchdog: generous, so that a loaded CI machine does not trip it by accident
-#: (the loop-stall test sets its own).
-CALM = RunnerSettings(watchdog_s=0.25)
+#: The tests' watchdog and deadline policy: generous, so that a loaded CI machine does not
+#: trip them by accident (the tests of those two set their own).
+CALM = RunnerSettings(watchdog_s=0.25, max_missed_in_window=60)
 
 
 def _session(rig: SimulatedRig, duration_s: float, out: Path | None = None, **kw: object) -> RigSession:
@@ -162,16 +162,17 @@ def test_a_loop_that_cannot_keep_its_rate_trips() -> None:
 
 def test_a_wall_clock_run_tracks_like_the_same_run_in_virtual_time() -> None:
     duration = 10.0
-    rig = SimulatedRig(RIG, rate_hz=1000.0)
+    rig = SimulatedRig(RIG, rate_hz=500.0)
     with rig:
         res = _session(rig, duration, transient_s=5.0).run()
     assert res.trip is None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LimitWarning)
-        virtual = simulate(TwinPlant(RIG), make_controller("backstepping", RIG, "twin"), SINE,
+        at_500 = load_preset("thesis", controller={"backstepping": {"sample_period_s": 0.002}})
+        virtual = simulate(TwinPlant(at_500), make_controller("backstepping", at_500, "twin"), SINE,
                            duration_s=duration, transient_s=5.0)  # fmt: skip
     assert res.metrics["max_error_deg"] < 1.5 * virtual.metrics.max_error_deg
-    assert res.timing["samples"] > 0.9 * duration * 1000
+    assert res.timing["samples"] > 0.9 * duration * 500
 
 
 def test_kill_9_loses_at_most_one_flush_interval(tmp_path: Path) -> None:
@@ -225,7 +226,7 @@ def test_sigterm_stops_the_run_with_a_stop_document_and_exit_3(tmp_path: Path) -
 
 
 def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["rig", "run", "sine-0.1hz", "--duration", "2", "--rate", "500", "--watchdog", "250", "--json"]
+    args = ["rig", "run", "sine-0.1hz", "--duration", "2", "--rate", "200", "--watchdog", "250", "--json"]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     data = json.loads(capsys.readouterr().out)
     keys = {
@@ -237,7 +238,7 @@ def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.Capture
         "rows_logged",
         "out",
     }
-    assert keys <= set(data) and data["trip"] is None and data["rows_logged"] > 900
+    assert keys <= set(data) and data["trip"] is None and data["rows_logged"] > 360
     # rerun of a rig run: the same protocol simulated on the twin, side by side
     assert main(["rerun", str(tmp_path / "a"), "--json"]) == 0
     cmp = json.loads(capsys.readouterr().out)

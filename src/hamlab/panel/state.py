@@ -488,7 +488,7 @@ class Panel:
             if s is not self._tele_session:
                 self._tele_session, self._cursor = s, 0
             n = len(s.rows)
-            start = self._cursor
+            start = max(self._cursor, s.rows.first_index)  # rows older than the live buffer are gone
             stride = max(1, round(s.rate_hz / DISPLAY_RATE_HZ))
             first = start + (-start) % stride
             idx = list(range(first, n, stride))

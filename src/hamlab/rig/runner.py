@@ -282,6 +282,46 @@ class _RigIO:
         self.write_s = time.perf_counter() - t0
 
 
+class RowBuffer:
+    """The last ``maxlen`` sample rows, indexed by their absolute sample number.
+
+    The loop appends; another thread (the panel) reads recent rows by index without a lock
+    (``len()`` is the number of rows ever appended, :attr:`first_index` the oldest kept).
+    Memory stays bounded however long the run: the full record is ``signals.csv``.
+    """
+
+    def __init__(self, maxlen: int) -> None:
+        from collections import deque
+
+        self._rows: deque[tuple[float, ...]] = deque(maxlen=max(int(maxlen), 2))
+        self._n = 0
+
+    def append(self, row: tuple[float, ...]) -> None:
+        self._rows.append(row)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __bool__(self) -> bool:
+        return self._n > 0
+
+    @property
+    def first_index(self) -> int:
+        return self._n - len(self._rows)
+
+    def __getitem__(self, i: int) -> tuple[float, ...]:
+        n = self._n
+        j = (i + n if i < 0 else i) - (n - len(self._rows))
+        if not 0 <= j < len(self._rows):
+            raise IndexError(f"row {i} is not in the live buffer (rows {self.first_index} to {n - 1})")
+        return self._rows[j]
+
+    def window(self) -> list[tuple[float, ...]]:
+        """The rows kept (a copy)."""
+        return list(self._rows)
+
+
 class _RigLogger:
     def __init__(self, session: RigSession) -> None:
         self.s = session
@@ -322,6 +362,14 @@ class _RigLogger:
         s.rows.append(row)
         if s.recorder is not None:
             s.recorder.row(row)
+        # tracking metrics over the whole run, on the fly (the row buffer keeps only a window)
+        e = float(reference[0]) - float(measurement[0])
+        if t_s >= s.transient_s and math.isfinite(e):
+            s.err_max = max(s.err_max, abs(e))
+            s.err_sum_sq += e * e
+            s.err_count += 1
+            if s.err_from_s != s.err_from_s:
+                s.err_from_s = t_s
 
 
 @dataclass
@@ -409,7 +457,12 @@ class RigSession:
         self.clock = WallClock(self.period_s, self.duration_s, spin_s=spin, window=self.settings.miss_window)
         self.io = _RigIO(self)
         self.compute_s = 0.0
-        self.rows: list[tuple[float, ...]] = []
+        #: The live record (the last 120 s); the whole run is in ``signals.csv``.
+        self.rows = RowBuffer(round(120.0 * self.rate_hz))
+        self.err_max = 0.0
+        self.err_sum_sq = 0.0
+        self.err_count = 0
+        self.err_from_s = math.nan
         self.last_reading = np.full(N_SIGNALS, np.nan)
         self.detail = ""
         self._trip_logged = False
@@ -603,11 +656,11 @@ class RigSession:
                 },
             )
         rows_logged = self.recorder.rows_logged if self.recorder is not None else len(self.rows)
-        return RigRunResult(metrics, timing, trip, rows_logged, self.out, stopped_by, self.rows)
+        return RigRunResult(metrics, timing, trip, rows_logged, self.out, stopped_by, self.rows.window())
 
     def _timing(self) -> dict[str, Any]:
         late = np.asarray(self.clock.lateness_s) * 1e3
-        rows = np.asarray(self.rows) if self.rows else np.zeros((0, 16))
+        rows = np.asarray(self.rows.window()) if self.rows else np.zeros((0, 16))
         comp = rows[:, 3] * 1e3 if rows.size else np.zeros(1)
 
         def q(a: FloatArray, p: float) -> float | None:
@@ -627,20 +680,12 @@ class RigSession:
         }
 
     def _metrics(self) -> dict[str, Any]:
-        if len(self.rows) < 2:
+        if self.err_count == 0:
             return {"max_error_deg": None, "rms_error_deg": None}
-        rows = np.asarray(self.rows)
-        t, ref, th = rows[:, 0], rows[:, 5], rows[:, 7]
-        window = t >= min(self.transient_s, t[-1] * 0.5)
-        err = (ref - th)[window]
-        ok = np.isfinite(err)
-        if not ok.any():
-            return {"max_error_deg": None, "rms_error_deg": None}
-        e = err[ok]
         return {
-            "max_error_deg": float(np.degrees(np.max(np.abs(e)))),
-            "rms_error_deg": float(np.degrees(np.sqrt(np.mean(e**2)))),
-            "metrics_from_s": float(t[window][0]) if window.any() else None,
+            "max_error_deg": math.degrees(self.err_max),
+            "rms_error_deg": math.degrees(math.sqrt(self.err_sum_sq / self.err_count)),
+            "metrics_from_s": self.err_from_s,
             "angle": "measured",
         }
 
