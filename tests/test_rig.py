@@ -286,3 +286,26 @@ def test_bad_faults_and_rates_are_one_line() -> None:
     rig = SimulatedRig(RIG)
     with rig, pytest.raises(ConfigError, match="--rate"):
         RigSession(rig, make_controller("pid", RIG, "twin"), SINE, duration_s=1.0, rate_hz=1e6)
+
+
+def test_a_serial_rig_file_runs_the_microcontroller_backend(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hamlab.rig.emulator import Emulator
+    from hamlab.rig.rigfile import SerialRigFile, load_rig_file
+
+    assert isinstance(load_rig_file("thesis-uno"), SerialRigFile)
+    with Emulator(RIG) as emu:
+        rf = tmp_path / "uno.toml"
+        rf.write_text(
+            f'name = "emulated"\nbackend = "serial"\nrate_hz = 200\n[serial]\nport = "{emu.port}"\n'
+        )
+        out = tmp_path / "run"
+        args = ["rig", "run", "sine-0.1hz", "--backend", "serial", "--rig-file", str(rf), "--controller", "pid",
+                "--duration", "2", "--watchdog", "250", "--out", str(out), "--json"]  # fmt: skip
+        assert main(args) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["rate_hz"] == 200.0 and data["rows_logged"] > 300 and data["trip"] is None
+    assert "link" in json.loads((out / "timing.json").read_text())
+    assert main(["rig", "run", "sine-0.1hz", "--backend", "serial", "--rig-file", "thesis-usb6221"]) == 2
+    assert 'backend = "serial"' in capsys.readouterr().err

@@ -58,16 +58,17 @@ _BACKEND = click.option(
     "--backend",
     default="sim",
     show_default=True,
-    metavar="sim|nidaqmx|serial:PORT",
+    metavar="sim|nidaqmx|serial|serial:PORT",
     help="sim: the rig twin in wall-clock time (no hardware); nidaqmx: the USB-6221 as the "
-    "rig file wires it; serial:PORT: the rig's microcontroller (or `hamlab rig emulate`).",
+    "rig file wires it; serial: the rig's microcontroller as the rig file describes it; "
+    "serial:PORT: the microcontroller on PORT (or `hamlab rig emulate`'s pty).",
 )
 _RIG_FILE = click.option(
     "--rig-file",
     default="thesis-usb6221",
     show_default=True,
     metavar="NAME|RIG.toml",
-    help="The NI wiring (nidaqmx backend).",
+    help="The wiring: the NI channels (nidaqmx backend) or the serial link (serial backend).",
 )
 _SIM_PLANT = click.option(
     "--plant",
@@ -103,6 +104,20 @@ def _make_rig(
         from hamlab.rig.ni import NiDaqRig
 
         return NiDaqRig.from_file(rig_file)
+    if backend == "serial":  # the port, baud, board and rate come from the rig file
+        from hamlab.rig.rigfile import SerialRigFile, load_rig_file
+        from hamlab.rig.serial_rig import SerialRig
+
+        rf = load_rig_file(rig_file)
+        if not isinstance(rf, SerialRigFile):
+            raise click.BadParameter(
+                f"{rig_file!r} is a {rf.backend} rig file; --backend serial needs one with "
+                'backend = "serial" (or use --backend serial:PORT)',
+                param_hint="'--rig-file'",
+            )
+        rate = round(rate_hz if rate_hz is not None else rf.rate_hz)
+        return SerialRig(rf.serial.port, load_preset(rf.preset), rate_hz=rate,
+                         watchdog_ms=rf.serial.watchdog_ms, baudrate=rf.serial.baud)  # fmt: skip
     if backend.startswith("serial:") and len(backend) > len("serial:"):
         try:
             from hamlab.rig.serial_rig import SerialRig  # type: ignore[import-not-found, unused-ignore]
@@ -114,7 +129,9 @@ def _make_rig(
         if rate_hz is None:
             return SerialRig(port, load_preset(preset))
         return SerialRig(port, load_preset(preset), rate_hz=round(rate_hz))  # the device samples at it
-    raise click.BadParameter(f"{backend!r}: expected sim, nidaqmx or serial:PORT", param_hint="'--backend'")
+    raise click.BadParameter(
+        f"{backend!r}: expected sim, nidaqmx, serial or serial:PORT", param_hint="'--backend'"
+    )
 
 
 @rig.command("run")

@@ -83,5 +83,11 @@ def wiring(rig_file: str, as_json: bool) -> None:
     if as_json:
         click.echo(dump_json(plan))
         return
+    if plan["backend"] == "serial":
+        click.echo(f"{plan['name']}: the rig's microcontroller ({plan['board']}) on {plan['port']}")
+        click.echo(
+            f"  {plan['baud']} baud, {plan['rate_hz']:g} Hz, command watchdog {plan['watchdog_ms']} ms"
+        )
+        return
     for line in _text(plan):
         click.echo(line)

@@ -145,7 +145,10 @@ class NiDaqRig(Rig):
     @classmethod
     def from_file(cls, path: str | Path) -> NiDaqRig:
         """Load a rig file (a built-in name or a path) and its preset."""
-        return cls(load_rig_file(path))
+        rf = load_rig_file(path)
+        if not isinstance(rf, RigFile):
+            raise ConfigError(f"rig file {str(path)!r} is for the {rf.backend!r} backend, not nidaqmx")
+        return cls(rf)
 
     @staticmethod
     def _check_elbow_range(rig_file: RigFile, params: RigParams) -> None:

@@ -352,13 +352,54 @@ class RigFile(_Params):
         }
 
 
+class SerialLinkParams(_Params):
+    """How the host reaches the rig's microcontroller (:mod:`hamlab.rig.serial_rig`)."""
+
+    port: str = Field(min_length=1, max_length=255)
+    baud: int = Field(default=1_000_000, ge=9600, le=2_000_000)
+    board: Literal["atmega328p"] = "atmega328p"
+    watchdog_ms: int = Field(default=50, ge=5, le=1000)
+
+
+class SerialRigFile(_Params):
+    """A rig file for the microcontroller backend: ``backend = "serial"`` and a
+    ``[serial]`` table (port, baud, board, the board's command watchdog)."""
+
+    name: str = Field(min_length=1, max_length=80)
+    description: str = ""
+    preset: str = Field(default="thesis", min_length=1)
+    #: The board samples, and the loop runs, at this rate (it must divide 1000 Hz).
+    rate_hz: float = Field(default=200.0, gt=0.0, le=1000.0)
+    backend: Literal["serial"]
+    serial: SerialLinkParams
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def wiring_plan(self, params: RigParams | None = None) -> dict[str, object]:
+        s = self.serial
+        return {
+            "name": self.name,
+            "backend": self.backend,
+            "preset": self.preset,
+            "rate_hz": self.rate_hz,
+            "period_s": self.period_s,
+            "port": s.port,
+            "baud": s.baud,
+            "board": s.board,
+            "watchdog_ms": s.watchdog_ms,
+            "read": "the board's telemetry, one frame per sample (firmware/PROTOCOL.md)",
+        }
+
+
 def available_rig_files() -> list[str]:
     """Names of the built-in rig files."""
     folder = resources.files("hamlab.rig") / "rigs"
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def load_rig_file(path: str | Path) -> RigFile:
+def load_rig_file(path: str | Path) -> RigFile | SerialRigFile:
     """Load and validate a rig file: a built-in name (``"thesis-usb6221"``) or a path.
 
     A relative ``preset`` path (``preset = "my-rig.toml"``) is resolved against the rig
@@ -385,8 +426,11 @@ def load_rig_file(path: str | Path) -> RigFile:
         source = text if len(text) <= 80 else short(text)
         data = read_toml_file(p, "rig")
         folder = p.parent
+    model: type[RigFile] | type[SerialRigFile] = (
+        SerialRigFile if isinstance(data, dict) and data.get("backend") == "serial" else RigFile
+    )
     try:
-        rig_file = RigFile.model_validate(data)
+        rig_file = model.model_validate(data)
     except ValidationError as exc:
         raise config_error(exc, source) from None
     preset = rig_file.preset
