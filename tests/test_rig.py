@@ -244,6 +244,16 @@ def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.Capture
     cmp = json.loads(capsys.readouterr().out)
     assert cmp["completed"] and cmp["plant"] == "twin" and cmp["angle_difference_rms_deg"] < 0.5
     assert cmp["rig_max_error_deg"] < 1.5 * cmp["sim_max_error_deg"] + 0.2
+    # compare: the rig run and a simulated run side by side
+    assert main(["run", "sine-0.1hz", "--plant", "twin", "--out", str(tmp_path / "sim"), "--json"]) == 0
+    sim_dir = json.loads(capsys.readouterr().out)["runs"][0]["directory"]
+    assert (
+        main(["compare", "--runs", f"{tmp_path / 'a'},{sim_dir}", "--out", str(tmp_path / "cmp"), "--json"])
+        == 0
+    )
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert [r["kind"] for r in rows] == ["rig", "simulation"] and all(r["max_error_deg"] < 5 for r in rows)
+    assert (tmp_path / "cmp" / "compare_runs.png").stat().st_size > 10_000
     assert main([*args, "--out", str(tmp_path / "b"), "--fault", "disconnect@0.5"]) == 3
     data = json.loads(capsys.readouterr().out)
     assert data["trip"]["reason"] == "hardware backend failed" and data["trip"]["t_s"] >= 0.5

@@ -416,7 +416,9 @@ def test_a_non_utf8_rig_file_gives_one_line(tmp_path: Path) -> None:
 
 
 def test_unknown_rig_file_names_the_builtins() -> None:
-    with pytest.raises(ConfigError, match=r"not a built-in rig file \(available: thesis-uno, thesis-usb6221\)"):
+    with pytest.raises(
+        ConfigError, match=r"not a built-in rig file \(available: thesis-uno, thesis-usb6221\)"
+    ):
         load_rig_file("no-such-rig")
 
 

@@ -231,13 +231,54 @@ def rerun(directory: Path, as_json: bool) -> None:
 @_PLANT
 @_PRESET
 @_out(default=None, help="Write compare.md, compare.png, compare.json and the runs here.")
+@click.option(
+    "--runs",
+    default=None,
+    metavar="DIR,DIR,...",
+    help="Instead of running: set these recorded run directories (rig runs and simulated runs) side by side.",
+)
 @_JSON
 def compare(
-    protocol: str, controllers: list[str], plant: str, preset: str, out: Path | None, as_json: bool
+    protocol: str,
+    controllers: list[str],
+    plant: str,
+    preset: str,
+    out: Path | None,
+    runs: str | None,
+    as_json: bool,
 ) -> None:
-    """Several controllers on one protocol and plant: one table, one overlaid plot."""
+    """Several controllers on one protocol and plant: one table, one overlaid plot.
+
+    With ``--runs``, recorded runs instead (``hamlab rig run`` and ``hamlab run``
+    directories), compared on their measured angles.
+    """
     from hamlab.experiments.compare import compare_controllers, markdown_table, overlay_plot, table_rows
     from hamlab.params import load_preset
+
+    if runs is not None:
+        from hamlab.experiments.rig_runs import compare_runs
+
+        dirs = [Path(x.strip()) for x in runs.split(",") if x.strip()]
+        if len(dirs) < 1 or len(set(dirs)) != len(dirs):
+            raise click.BadParameter(
+                f"{short(runs)}: expected distinct run directories", param_hint="'--runs'"
+            )
+        png = None if out is None else out / "compare_runs.png"
+        table_data = compare_runs(dirs, png=png)
+        result: dict[str, Any] = {"rows": table_data, **({"png": str(png)} if png is not None else {})}
+        if as_json:
+            click.echo(_dump(result))
+            return
+        click.echo("| run | kind | controller | plant/backend | max error | RMS error | trip |")
+        click.echo("|---|---|---|---|---|---|---|")
+        for r in table_data:
+            click.echo(
+                f"| {Path(r['run']).name} | {r['kind']} | {r['controller']} | {r['plant']} | "
+                f"{_deg(r['max_error_deg'])} | {_deg(r['rms_error_deg'])} | {r['trip'] or ''} |"
+            )
+        if png is not None:
+            click.echo(f"wrote {png}")
+        return
 
     recs = compare_controllers(protocol, controllers, plant, rig=load_preset(preset), out=out)
     rows = table_rows(recs)

@@ -1,5 +1,6 @@
 """Rig runs read back: the same protocol simulated on the model the rig is, side by side.
 
+``hamlab compare --runs A,B,...`` sets recorded runs, rig and simulated, side by side.
 ``hamlab rerun RIG_RUN`` reads a rig run's directory (:mod:`hamlab.rig.recorder`),
 simulates its protocol and controller on the twin (or the thesis model, whichever the
 rig was) in virtual time at the rig's rate, and reports the differences: the maximum
@@ -9,6 +10,7 @@ rig's sample times. A crashed rig run (no ``stop.json``) is compared as far as i
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import warnings
@@ -108,3 +110,82 @@ def rerun_rig(directory: str | Path) -> dict[str, Any]:
         "angle_difference_max_deg": float(np.degrees(np.nanmax(np.abs(diff)))),
         "sim_trip": None if sim.trip is None else sim.trip.message(),
     }
+
+
+def _read_run(d: Path) -> tuple[dict[str, Any], Any, dict[str, Any]]:
+    import pandas as pd
+
+    cfg_path, sig_path = d / "config.json", d / "signals.csv"
+    if not cfg_path.is_file() or not sig_path.is_file():
+        raise ConfigError(f"{short(str(d))} is not a run directory (needs config.json and signals.csv)")
+    try:
+        cfg = json.loads(cfg_path.read_bytes().decode("utf-8"))
+        frame = pd.read_csv(sig_path, comment="#")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError, pd.errors.ParserError,
+            pd.errors.EmptyDataError) as exc:  # fmt: skip
+        raise DataError(f"{short(str(d))}: unreadable run ({type(exc).__name__})") from None
+    if not isinstance(cfg, dict) or not {"time_s", "reference_rad", "theta_measured_rad"} <= set(
+        frame.columns
+    ):
+        raise DataError(f"{short(str(d))}: not a hamlab run (config or signal columns missing)")
+    metrics: dict[str, Any] = {}
+    with contextlib.suppress(OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        m = json.loads((d / "metrics.json").read_bytes().decode("utf-8"))
+        metrics = m if isinstance(m, dict) else {}
+    return cfg, frame, metrics
+
+
+def compare_runs(directories: list[Path], *, png: Path | None = None) -> list[dict[str, Any]]:
+    """Recorded runs side by side, rig runs and simulated runs alike: one row each (kind,
+    controller, plant or backend, rate, max and RMS error of the *measured* angle after
+    the first 5 s or half the run, trip), and an overlaid plot of angle and error."""
+    rows: list[dict[str, Any]] = []
+    frames = []
+    for d in directories:
+        cfg, frame, metrics = _read_run(Path(d))
+        rig = cfg.get("kind") == "rig-run"
+        t = frame["time_s"].to_numpy(float)
+        err = frame["reference_rad"].to_numpy(float) - frame["theta_measured_rad"].to_numpy(float)
+        window = t >= min(5.0, 0.5 * t[-1])
+        e = err[window & np.isfinite(err)]
+        stop: dict[str, Any] = {}
+        with contextlib.suppress(OSError, UnicodeDecodeError, json.JSONDecodeError):
+            stop = json.loads((Path(d) / "stop.json").read_bytes().decode("utf-8")) if rig else {}
+        rows.append(
+            {
+                "run": str(d),
+                "kind": "rig" if rig else "simulation",
+                "controller": cfg.get("controller"),
+                "plant": (cfg.get("rig") or {}).get("backend") if rig else cfg.get("plant"),
+                "rate_hz": cfg.get("rate_hz") if rig else None,
+                "duration_s": float(t[-1]),
+                "max_error_deg": float(np.degrees(np.max(np.abs(e)))) if e.size else None,
+                "rms_error_deg": float(np.degrees(np.sqrt(np.mean(e**2)))) if e.size else None,
+                "trip": (stop.get("trip") or {}).get("reason") if rig else metrics.get("trip_reason"),
+                "completed": (Path(d) / "stop.json").is_file() if rig else True,
+            }
+        )
+        frames.append((Path(d).name, t, frame["theta_measured_rad"].to_numpy(float), err, frame))
+    if png is not None:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(8.0, 5.0), constrained_layout=True)
+        ax1, ax2 = fig.subplots(2, 1, sharex=True)
+        ref_drawn = False
+        for name, t, th, err, frame in frames:
+            if not ref_drawn:
+                ax1.plot(
+                    t, np.degrees(frame["reference_rad"].to_numpy(float)), "k--", lw=1.0, label="reference"
+                )
+                ref_drawn = True
+            ax1.plot(t, np.degrees(th), lw=1.0, label=name)
+            ax2.plot(t, np.degrees(err), lw=1.0, label=name)
+        ax1.set_ylabel("angle (°)")
+        ax2.set_ylabel("error (°)")
+        ax2.set_xlabel("time (s)")
+        for ax in (ax1, ax2):
+            ax.grid(alpha=0.3)
+        ax1.legend(fontsize=7, frameon=False, loc="upper right")
+        png.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(png, dpi=150)
+    return rows
