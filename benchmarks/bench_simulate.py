@@ -67,7 +67,7 @@ def _median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 def _closed_loop_rhs(plant: ThesisPlant, ctrl: Backstepping) -> Callable[..., np.ndarray]:
     lo, hi = plant.input_limits
-    pm, p, gain = ctrl.params_vector[1:], plant.packed, ctrl.gain
+    pm, p, gain = ctrl.params_vector[: thesis.N_PACKED], plant.packed, ctrl.gain
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         r, rd, rdd = (v[()] for v in SINE.evaluate(t))
@@ -146,7 +146,7 @@ def bench_c(
     n_sub = max(1, int(np.ceil(ts / rig.simulation.max_plant_step_s - 1e-9)))
     lo, hi = plant.input_limits
     sensor = [sp.resolution_rad, sp.travel_rad / 2, 2 * np.pi * sp.velocity_cutoff_hz]
-    values = [*plant.packed, ctrl.gain, *ctrl.params_vector[1:], ts, n, n_sub, lo, hi, *sensor]
+    values = [*plant.packed, ctrl.gain, *ctrl.params_vector[: thesis.N_PACKED], ts, n, n_sub, lo, hi, *sensor]
     values += [SINE.frequency_hz, SINE.amplitude_rad]
     params = work / "params.txt"
     params.write_text(" ".join(repr(float(v)) for v in values))

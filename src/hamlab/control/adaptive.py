@@ -35,8 +35,8 @@ from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
 from hamlab.plant import thesis_dynamics as thesis
 
-A_K1, A_K2, A_GAMMA, A_BOUND = range(4)
-A_MODEL = 4  # the packed thesis model follows the four gains
+# The packed thesis model comes first (the law reads it in place), then the four gains.
+A_K1, A_K2, A_GAMMA, A_BOUND = range(thesis.N_PACKED, thesis.N_PACKED + 4)
 A_THETA = 0
 
 
@@ -83,10 +83,8 @@ def adaptive_step(
 
 @inline_jit
 def adaptive_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float) -> float:
-    """The adaptive law in the loop's uniform signature: ``p`` = (k1, k2, γ, bound, model)."""
-    return adaptive_step(
-        p, s, m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p[A_MODEL:], dt
-    )
+    """The adaptive law in the loop's uniform signature: ``p`` = (model, k1, k2, γ, bound)."""
+    return adaptive_step(p, s, m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p, dt)
 
 
 class AdaptiveSettings(ControllerSettings):
@@ -139,7 +137,7 @@ class AdaptiveBackstepping(Controller):
             settings.adaptation_gain,
             settings.load_torque_bound_n_m,
         ]
-        return np.concatenate([gains, self._model])
+        return np.concatenate([self._model, gains])  # the model first: the law reads it in place
 
     @classmethod
     def from_params(cls, params: RigParams, model: RigParams | None = None) -> AdaptiveBackstepping:

@@ -41,12 +41,17 @@ def backstepping_law(
     return (u_prime - thesis.f2(x1, x2, model)) / thesis.g2(x1, model)
 
 
+#: Where the gain N sits in the packed parameters: after the packed thesis model, which
+#: comes first so that the law reads it in place (no slice per sample).
+P_GAIN = thesis.N_PACKED
+
+
 @inline_jit
 def backstepping_core(
     p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t: float, dt: float
 ) -> float:
-    """(4.21) in the loop's uniform signature: ``p`` = (N, the packed thesis model)."""
-    return backstepping_law(m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p[0], p[1:])
+    """(4.21) in the loop's uniform signature: ``p`` = (the packed thesis model, N)."""
+    return backstepping_law(m[M_THETA], m[M_OMEGA], ref[R_ANGLE], ref[R_RATE], ref[R_ACCEL], p[P_GAIN], p)
 
 
 def lyapunov_v2(x1: FloatArray, x2: FloatArray, x1d: FloatArray, x1d_dot: FloatArray) -> FloatArray:
@@ -96,7 +101,7 @@ class Backstepping(Controller):
         )
 
     def pack(self, settings: BacksteppingSettings) -> FloatArray:
-        return np.concatenate([[settings.gain], self._packed_model])
+        return np.concatenate([self._packed_model, [settings.gain]])
 
     @classmethod
     def from_params(cls, params: RigParams, model: RigParams | None = None) -> Backstepping:

@@ -37,11 +37,12 @@ from hamlab.params.models import RigParams
 from hamlab.plant import thesis_dynamics as thesis
 from hamlab.plant import twin_dynamics as tm
 
-# Packed controller parameters: the settings, then the thesis model, then the twin's.
-K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_LAW = range(8)
-K_ADAPTIVE = 8  # the adaptive law's 4 parameters start here
-K_MODEL = K_ADAPTIVE + 4
-K_TWIN = K_MODEL + thesis.N_PACKED
+# Packed controller parameters: the thesis model and the adaptive law's four gains first,
+# laid out as the adaptive law's own (so both laws read them in place), then the cascade's
+# settings, then the twin's model.
+_A0 = thesis.N_PACKED + 4
+K_GAIN, K_UMIN, K_UMAX, K_KPOS, K_MODE, K_VSUP, K_V0, K_LAW = range(_A0, _A0 + 8)
+K_TWIN = _A0 + 8
 S_XD, S_UD, S_INIT, S_PB, S_PT, S_SLOPE, S_THETA = range(7)
 
 
@@ -63,7 +64,7 @@ def cascade_step(
     if cp[K_LAW] == 0.0:
         u_d = backstepping_law(theta, omega, r, rd, rdd, cp[K_GAIN], model)
     else:
-        u_d = adaptive_step(cp[K_ADAPTIVE:], cst[S_THETA:], theta, omega, r, rd, rdd, model, dt)
+        u_d = adaptive_step(cp, cst[S_THETA:], theta, omega, r, rd, rdd, model, dt)
     u_d = min(max(u_d, cp[K_UMIN]), cp[K_UMAX])
     x_d, pb, pt, slope = tm.allocate_rod_position_m(
         theta, u_d, cst[S_XD], cst[S_PB], cst[S_PT], twin, cst[S_SLOPE]
@@ -95,7 +96,7 @@ def cascade_core(p: FloatArray, s: FloatArray, m: FloatArray, ref: FloatArray, t
     return cascade_step(
         p,
         s,
-        p[K_MODEL:K_TWIN],
+        p,
         p[K_TWIN:],
         m[M_THETA],
         m[M_OMEGA],
@@ -169,7 +170,13 @@ class TwinBackstepping(Controller):
 
     def pack(self, settings: CascadeSettings) -> FloatArray:
         act = self.params.twin.actuator
-        head = [
+        adaptive = [
+            settings.k1_per_s,
+            settings.k2_per_s,
+            settings.adaptation_gain,
+            settings.load_torque_bound_n_m,
+        ]
+        cascade = [
             settings.gain,
             self.model.input.input_min_n,
             self.model.input.input_max_n,
@@ -178,12 +185,8 @@ class TwinBackstepping(Controller):
             act.supply_voltage_v,
             act.no_load_speed_m_per_s,
             0.0 if settings.law == "thesis" else 1.0,
-            settings.k1_per_s,
-            settings.k2_per_s,
-            settings.adaptation_gain,
-            settings.load_torque_bound_n_m,
         ]
-        return np.concatenate([head, self._model, self._twin])
+        return np.concatenate([self._model, adaptive, cascade, self._twin])
 
     def initial_state(self) -> FloatArray:
         st = np.zeros(7)

@@ -42,6 +42,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_thesis_dynamics.N_EXTRA, 1), np.nan)[: _thesis_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -58,7 +59,9 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
         _thesis_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -82,7 +85,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
         have_prev = 1.0
         contact = _thesis_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -133,6 +136,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_thesis_dynamics.N_EXTRA, 1), np.nan)[: _thesis_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -149,7 +153,9 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
         _thesis_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -173,7 +179,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
         have_prev = 1.0
         contact = _thesis_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -224,6 +230,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_thesis_dynamics.N_EXTRA, 1), np.nan)[: _thesis_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -240,7 +247,9 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
         _thesis_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -264,7 +273,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
         have_prev = 1.0
         contact = _thesis_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -315,6 +324,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_thesis_dynamics.N_EXTRA, 1), np.nan)[: _thesis_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -331,7 +341,9 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
         _thesis_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -355,7 +367,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
         have_prev = 1.0
         contact = _thesis_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -406,6 +418,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_twin_dynamics.N_EXTRA, 1), np.nan)[: _twin_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -422,7 +435,9 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
         _twin_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -446,7 +461,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
         have_prev = 1.0
         contact = _twin_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -497,6 +512,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_twin_dynamics.N_EXTRA, 1), np.nan)[: _twin_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -513,7 +529,9 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
         _twin_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -537,7 +555,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
         have_prev = 1.0
         contact = _twin_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):
@@ -588,6 +606,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max(_twin_dynamics.N_EXTRA, 1), np.nan)[: _twin_dynamics.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -604,7 +623,9 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
         _twin_dynamics.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -628,7 +649,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
         have_prev = 1.0
         contact = _twin_dynamics.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):

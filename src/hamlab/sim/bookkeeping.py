@@ -90,7 +90,8 @@ def track_into(stats: FloatArray, k: int, n: int, i_start: int, r: float, theta:
 
 @inline_jit
 def record_row(
-    row: FloatArray,
+    out: FloatArray,
+    k: int,
     x: FloatArray,
     meas: FloatArray,
     u: float,
@@ -101,21 +102,21 @@ def record_row(
     cst: FloatArray,
     diag: npt.NDArray[np.int64],
 ) -> None:
-    """One recorded row (see the module doc for the columns)."""
-    row[C_THETA] = x[0]
-    row[C_OMEGA] = x[1]
-    row[C_THETA_MEAS] = meas[M_THETA]
-    row[C_OMEGA_MEAS] = meas[M_OMEGA]
-    row[C_ROD_MEAS] = meas[M_ROD]
-    row[C_U_CMD] = u
-    row[C_U_APP] = ua
-    row[C_CONTACT] = contact
-    row[C_TRIPPED] = tripped
+    """Row k of the record (see the module doc for the columns)."""
+    out[k, C_THETA] = x[0]
+    out[k, C_OMEGA] = x[1]
+    out[k, C_THETA_MEAS] = meas[M_THETA]
+    out[k, C_OMEGA_MEAS] = meas[M_OMEGA]
+    out[k, C_ROD_MEAS] = meas[M_ROD]
+    out[k, C_U_CMD] = u
+    out[k, C_U_APP] = ua
+    out[k, C_CONTACT] = contact
+    out[k, C_TRIPPED] = tripped
     ne = extra.shape[0]
     for i in range(ne):
-        row[N_BASE_COLS + i] = extra[i]
+        out[k, N_BASE_COLS + i] = extra[i]
     for j in range(N_DIAG):
-        row[N_BASE_COLS + ne + j] = cst[diag[j]] if j < diag.shape[0] else np.nan
+        out[k, N_BASE_COLS + ne + j] = cst[diag[j]] if j < diag.shape[0] else np.nan
 
 
 @inline_jit

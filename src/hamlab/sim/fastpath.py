@@ -89,6 +89,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
+    r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
     extra = np.full(max({plant_alias}.N_EXTRA, 1), np.nan)[: {plant_alias}.N_EXTRA]
     # The interlocks' state lives in locals here (hamlab.loop.interlocks.command_out runs
     # the same sequence on its state vector in the plain loop).
@@ -105,7 +106,9 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
         {plant_alias}.loop_observe(x, p, truth)
         read_sensors(truth, noise_draw(noise_std), sq, reading)
         estimate(eq, est, reading, ts, meas)
-        r = ref[k]
+        r[0] = ref[k, 0]
+        r[1] = ref[k, 1]
+        r[2] = ref[k, 2]
         if not tripped:
             code, value, limit = measurement_check(lim, meas[0], meas[1], meas[2], meas[3], meas[4])
             if code != 0:
@@ -129,7 +132,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
         have_prev = 1.0
         contact = {plant_alias}.loop_sample(x, ua, p, mon, extra)
         if record:
-            record_row(out[k], x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
+            record_row(out, k, x, meas, u, ua, contact, 1.0 if tripped else 0.0, extra, cst, diag)
         trk = track_sample(trk, k, n, i_start, r[0], x[0], ua, ts, contact)
         if k < n:
             for _ in range(n_sub):

@@ -108,7 +108,8 @@ class SimulationLogger:
     ) -> None:
         io = self.io
         bk.record_row(
-            self.out[k],
+            self.out,
+            k,
             io.x,
             measurement,
             command,
