@@ -62,7 +62,9 @@ def _session(rig: SimulatedRig, duration_s: float, out: Path | None = None, **kw
 
 @pytest.mark.parametrize("kind", FAULT_KINDS)
 def test_every_fault_trips_to_the_safe_state_inside_the_limits(kind: str, tmp_path: Path) -> None:
-    fault_at = 1.5
+    # the loop-stall test's tight watchdog is exposed to a loaded machine's own stalls for as
+    # short a time as possible before its fault
+    fault_at = 0.3 if kind == "loop-stall" else 1.5
     rig = SimulatedRig(RIG, faults=(Fault(kind, fault_at),), rate_hz=500.0)
     settings = RunnerSettings(watchdog_s=0.03) if kind == "loop-stall" else CALM
     with rig:

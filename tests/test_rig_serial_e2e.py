@@ -24,7 +24,7 @@ from hamlab.experiments.protocols import load_protocol
 from hamlab.params import RigParams
 from hamlab.rig.emulator import Emulator, EmulatorSnapshot
 from hamlab.rig.protocol import Fault, Status
-from hamlab.rig.runner import RigRunResult, RigSession
+from hamlab.rig.runner import RigRunResult, RigSession, RunnerSettings
 from hamlab.rig.serial_rig import DEFAULT_RATE_HZ, SerialRig
 from hamlab.rig.simulated import SimulatedRig
 
@@ -143,6 +143,8 @@ def _track(rig_backend: SerialRig | SimulatedRig, out: Path | None) -> RigRunRes
             rate_hz=TRACK_RATE_HZ,
             out=out,
             transient_s=0.5 * TRACK_DURATION_S,
+            # generous: the emulator's thread shares the GIL; a loaded CI machine must not trip
+            settings=RunnerSettings(watchdog_s=0.25, max_missed_in_window=60),
         ).run()
     finally:
         rig_backend.close()

@@ -24,7 +24,7 @@ from hamlab.loop.interlocks import (
     safe_command,
 )
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
-from hamlab.sim.sensor import noise_draw, read_sensors, seed_noise
+from hamlab.sim.sensor import noise_draw, seed_noise, sense
 from hamlab.control.adaptive import adaptive_core
 from hamlab.control.backstepping import backstepping_core
 from hamlab.control.cascade import cascade_core
@@ -39,7 +39,6 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     """backstepping_core on the thesis plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _thesis_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -56,8 +55,8 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _thesis_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _thesis_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -133,7 +132,6 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     """adaptive_core on the thesis plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _thesis_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -150,8 +148,8 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _thesis_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _thesis_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -227,7 +225,6 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     """pid_law on the thesis plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _thesis_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -244,8 +241,8 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _thesis_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _thesis_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -321,7 +318,6 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     """open_loop_core on the thesis plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _thesis_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -338,8 +334,8 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _thesis_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _thesis_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -415,7 +411,6 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     """cascade_core on the twin plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _twin_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -432,8 +427,8 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _twin_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _twin_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -509,7 +504,6 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     """pid_law on the twin plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _twin_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -526,8 +520,8 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _twin_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _twin_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]
@@ -603,7 +597,6 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     """open_loop_core on the twin plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, _twin_dynamics.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -620,8 +613,8 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        _twin_dynamics.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        _twin_dynamics.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]

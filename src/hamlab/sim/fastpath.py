@@ -75,7 +75,7 @@ from hamlab.loop.interlocks import (
     safe_command,
 )
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
-from hamlab.sim.sensor import noise_draw, read_sensors, seed_noise
+from hamlab.sim.sensor import noise_draw, seed_noise, sense
 {imports}
 '''
 
@@ -86,7 +86,6 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     """{law_name} on the {plant_kind} plant: n + 1 samples from state x (all in place)."""
     h = ts / n_sub
     ws = np.zeros((5, {plant_alias}.N_STATES))
-    truth = np.empty(N_SIGNALS)
     reading = np.empty(N_SIGNALS)
     meas = np.empty(N_SIGNALS)
     r = np.empty(3)  # the sample's reference, copied (a row view would cost a refcount a sample)
@@ -103,8 +102,8 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
         seed_noise(stream_seed)
     for k in range(n + 1):
         t = k * ts
-        {plant_alias}.loop_observe(x, p, truth)
-        read_sensors(truth, noise_draw(noise_std), sq, reading)
+        {plant_alias}.loop_observe(x, p, reading)  # the true signals, then the sensors in place
+        sense(reading, noise_draw(noise_std), sq)
         estimate(eq, est, reading, ts, meas)
         r[0] = ref[k, 0]
         r[1] = ref[k, 1]

@@ -76,11 +76,8 @@ class Sine(Reference):
         t = np.asarray(t_s, dtype=float)
         w = 2.0 * math.pi * self.frequency_hz
         ph = w * t + self.phase_rad
-        return (
-            self.offset_rad + self.amplitude_rad * np.sin(ph),
-            self.amplitude_rad * w * np.cos(ph),
-            -self.amplitude_rad * w * w * np.sin(ph),
-        )
+        s = self.amplitude_rad * np.sin(ph)
+        return self.offset_rad + s, self.amplitude_rad * w * np.cos(ph), -w * w * s
 
     def describe(self) -> str:
         return (

@@ -50,13 +50,19 @@ def quantise_angle(theta: float, noise: float, q: FloatArray) -> float:
 
 
 @inline_jit
+def sense(signals: FloatArray, noise: float, q: FloatArray) -> None:
+    """The plant's true signals become the sensors' reading, in place (same layout)."""
+    signals[M_THETA] = quantise_angle(signals[M_THETA], noise, q)
+    if q[Q_VEL_TRUE] == 0.0:
+        signals[M_OMEGA] = np.nan
+
+
+@inline_jit
 def read_sensors(truth: FloatArray, noise: float, q: FloatArray, reading: FloatArray) -> None:
-    """A reading vector from the plant's true signals (same layout)."""
+    """A reading vector from the plant's true signals (same layout): :func:`sense` on a copy."""
     for i in range(N_SIGNALS):
         reading[i] = truth[i]
-    reading[M_THETA] = quantise_angle(truth[M_THETA], noise, q)
-    if q[Q_VEL_TRUE] == 0.0:
-        reading[M_OMEGA] = np.nan
+    sense(reading, noise, q)
 
 
 @inline_jit
