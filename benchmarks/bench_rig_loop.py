@@ -7,7 +7,8 @@ loop's compute time p99 (ms: estimate, interlocks, law). The baseline, in the sa
 is the bare clock: the same absolute-deadline loop doing nothing, whose lateness is what
 the OS and the spin give; the ratio says what the loop's own work adds.
 
-Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S]``
+Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--realtime]``
+(``--realtime`` adds runs with SCHED_FIFO and locked memory, as ``hamlab rig run --realtime``).
 Targets on a 2-core machine: p99 lateness <= 0.3 ms, no missed deadline at 500 Hz.
 """
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from hamlab import load_preset
 from hamlab.control import Backstepping
-from hamlab.rig.runner import RigSession, WallClock
+from hamlab.rig.runner import RigSession, RunnerSettings, WallClock
 from hamlab.rig.simulated import SimulatedRig
 from hamlab.sim import Sine
 
@@ -37,13 +38,18 @@ def bare_clock(rate_hz: float, duration_s: float) -> dict[str, float]:
     return {"lateness_p99_ms": float(np.percentile(late, 99)), "missed_deadlines": clock.missed_total}
 
 
-def rig_run(rate_hz: float, duration_s: float) -> dict[str, Any]:
+def rig_run(rate_hz: float, duration_s: float, realtime: bool = False) -> dict[str, Any]:
     rig = load_preset("thesis")
     sim = SimulatedRig(rig, plant="thesis", rate_hz=rate_hz)
     ctrl = Backstepping.from_params(rig)
     with tempfile.TemporaryDirectory() as d, sim:
         res = RigSession(
-            sim, ctrl, Sine(0.1, math.radians(20.0)), duration_s=duration_s, out=Path(d) / "run"
+            sim,
+            ctrl,
+            Sine(0.1, math.radians(20.0)),
+            duration_s=duration_s,
+            out=Path(d) / "run",
+            settings=RunnerSettings(realtime_priority=realtime),
         ).run()
     t = res.timing
     return {
@@ -61,6 +67,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
+    ap.add_argument("--realtime", action="store_true", help="also run with SCHED_FIFO and locked memory")
     args = ap.parse_args()
     out: dict[str, Any] = {}
     for rate in (1000.0, 500.0):
@@ -72,18 +79,26 @@ def main() -> None:
             run["lateness_p99_ms"] / base["lateness_p99_ms"] if base["lateness_p99_ms"] > 0 else None
         )
         out[key] = run
+    if args.realtime:  # SCHED_FIFO where the OS allows (root, or CAP_SYS_NICE): the sleep's wake-ups
+        for rate in (1000.0, 500.0):
+            out[f"{rate:g}hz_realtime"] = rig_run(rate, args.duration, realtime=True)
     # The issue's keys, for the 1 kHz run.
     out.update({k: out["1000hz"][k] for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms",
                                                "missed_deadlines", "compute_p99_ms")})  # fmt: skip
     if args.json:
         print(json.dumps(out))
         return
-    for key in ("1000hz", "500hz"):
+    for key in [k for k in out if k.endswith("hz") or k.endswith("realtime")]:
         r = out[key]
         print(
             f"{key:>7}: lateness p50 {r['lateness_p50_ms']:.4f} ms, p99 {r['lateness_p99_ms']:.4f} ms, "
             f"max {r['lateness_max_ms']:.3f} ms; {r['missed_deadlines']} missed; compute p99 "
-            f"{r['compute_p99_ms']:.3f} ms; bare clock p99 {r['bare_clock_lateness_p99_ms']:.4f} ms"
+            f"{r['compute_p99_ms']:.3f} ms"
+            + (
+                f"; bare clock p99 {r['bare_clock_lateness_p99_ms']:.4f} ms"
+                if "bare_clock_lateness_p99_ms" in r
+                else ""
+            )
         )
 
 
