@@ -141,11 +141,10 @@ def test_estop_from_another_thread_ends_the_run_safely() -> None:
     with rig:
         s = _session(rig, 10.0)
         threading.Timer(0.5, s.estop).start()
-        t0 = time.monotonic()
         res = s.run()
         assert rig.last_command == 0.0
-    assert time.monotonic() - t0 < 3.0
     assert res.trip is not None and res.trip.code == il.TRIP_ESTOP
+    assert res.stopped_by == "callback" and res.timing["samples"] < 0.5 * 10.0 * rig.rate_hz  # ended early
 
 
 def test_a_loop_that_cannot_keep_its_rate_trips() -> None:
@@ -167,7 +166,8 @@ def test_a_wall_clock_run_tracks_like_the_same_run_in_virtual_time() -> None:
     rig = SimulatedRig(RIG, rate_hz=500.0)
     with rig:
         res = _session(rig, duration, transient_s=5.0).run()
-    assert res.trip is None
+        assert rig.last_command == rig.safe_command() == 0.0  # a normal end is safe too
+    assert res.trip is None and res.stopped_by == "clock"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LimitWarning)
         at_500 = load_preset("thesis", controller={"backstepping": {"sample_period_s": 0.002}})

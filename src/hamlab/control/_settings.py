@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 from pydantic import ValidationError
 
 from hamlab.errors import ConfigError
-from hamlab.params.models import validation_error_to_config_error
+from hamlab.params.base import config_error
 
 S = TypeVar("S")
 
@@ -19,6 +19,6 @@ def build(model: type[S], who: str, **values: Any) -> S:
     try:
         return model.model_validate(data)  # type: ignore[attr-defined, no-any-return]
     except ValidationError as exc:
-        raise validation_error_to_config_error(exc, who) from None
+        raise config_error(exc, who) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{who}: {exc}") from None

@@ -36,8 +36,7 @@ from hamlab.control.signals import (
     as_reference_vector,
 )
 from hamlab.errors import ConfigError
-from hamlab.params.base import _Params
-from hamlab.params.models import validation_error_to_config_error
+from hamlab.params.base import _Params, config_error
 
 __all__ = ["Controller", "ControllerSettings", "FloatArray", "Measurement", "ReferenceSample"]
 
@@ -123,7 +122,7 @@ class Controller:
         try:
             new = self._settings.replace(**changes)
         except ValidationError as exc:
-            raise validation_error_to_config_error(exc, f"{self.name}.update") from None
+            raise config_error(exc, f"{self.name}.update") from None
         packed = np.asarray(self.pack(new), dtype=np.float64)
         if packed.shape != self._params.shape:
             raise ConfigError(f"{self.name}.update: {sorted(changes)} would change the law's structure")

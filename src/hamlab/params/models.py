@@ -16,7 +16,6 @@ import numpy.typing as npt
 from pydantic import Field, model_validator
 
 from hamlab._math import quadratic
-from hamlab.errors import ConfigError
 from hamlab.params.base import _Params
 from hamlab.params.twin import TwinParams
 
@@ -341,26 +340,3 @@ class RigParams(_Params):
                 f"{omega_stop * self.simulation.max_plant_step_s:.3g})"
             )
         return self
-
-
-def validation_error_to_config_error(exc: Exception, source: str) -> ConfigError:
-    """Turn a pydantic ``ValidationError`` into one line that names field, value, rule."""
-    from pydantic import ValidationError
-
-    if not isinstance(exc, ValidationError):
-        return ConfigError(f"{source}: {exc}")
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
-        kind = err["type"]
-        if kind == "extra_forbidden":
-            parts.append(f"unknown field '{loc}' (check the spelling; see the thesis preset)")
-        elif kind == "missing":
-            parts.append(f"missing field '{loc}'")
-        else:
-            msg = err["msg"].removeprefix("Value error, ")
-            where = f"field '{loc}' " if loc else ""
-            value = err.get("input")
-            shown = "" if isinstance(value, dict) else f"= {value!r} "
-            parts.append(f"{where}{shown}is invalid: {msg}")
-    return ConfigError(f"{source}: " + "; ".join(parts))

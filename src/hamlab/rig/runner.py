@@ -71,6 +71,7 @@ from hamlab.errors import ConfigError, HardwareError, SafetyTrip
 from hamlab.loop import interlocks as il
 from hamlab.loop.interlocks import Interlocks, TripEvent
 from hamlab.loop.runner import check_pair, run_loop
+from hamlab.plant import twin_dynamics as tm
 from hamlab.rig.base import Rig
 from hamlab.rig.recorder import RunRecorder
 from hamlab.sim.references import Reference
@@ -200,8 +201,6 @@ class _RigIO:
         if session.rig.plant_kind == "twin" and {"rod_position_m", "biceps_pressure_pa"} <= set(
             session.rig.measured
         ):
-            from hamlab.plant import twin_dynamics as tm
-
             self._twin_p = tm.pack_twin(session.rig.params)
 
     def read(self, t_s: float) -> FloatArray:
@@ -255,8 +254,6 @@ class _RigIO:
             ):
                 s.trip(il.TRIP_ACTUATOR_STALL, t, t - self._stall_since, cfg.stall_time_s)
         if self._twin_p is not None and math.isfinite(th) and math.isfinite(rod):
-            from hamlab.plant import twin_dynamics as tm
-
             y = np.array([th, 0.0, rod, 0.0, r[3], r[4]])
             oil = tm.oil_volumes_at_zero_gauge_m3(y, self._twin_p)
             if self._oil0 is None:
