@@ -11,7 +11,10 @@ Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--realtime
 (``--realtime`` adds runs with SCHED_FIFO and locked memory, as ``hamlab rig run --realtime``;
 ``--panel`` measures the panel's run with Debian's chromium showing the page and streaming,
 against the same run through the panel with no browser: ``panel_lateness_p99_ms``,
-``runner_alone_lateness_p99_ms`` and their ratio, target <= 1.5).
+``runner_alone_lateness_p99_ms`` and their ratio, target <= 1.5. Both run as ``hamlab
+panel`` does by default: the loop in its own process with real-time priority where the OS
+allows. ``panel_no_realtime_*`` and ``panel_thread_*`` are the browser run without the
+priority (``--no-realtime``) and with the loop in a thread (``--loop thread``)).
 Targets on a 2-core machine: p99 lateness <= 0.3 ms, no missed deadline at 500 Hz.
 """
 
@@ -66,8 +69,12 @@ def rig_run(rate_hz: float, duration_s: float, realtime: bool = False) -> dict[s
     }
 
 
-def panel_run(rate_hz: float, duration_s: float, browser: bool) -> dict[str, Any]:
-    """A sine through the panel's API on the simulated twin, with or without a page open."""
+def panel_run(
+    rate_hz: float, duration_s: float, browser: bool, loop: str = "process", realtime: bool = False
+) -> dict[str, Any]:
+    """A sine through the panel's API on the simulated twin, with or without a page open,
+    the loop in its own process (``hamlab panel``'s default) or in a thread."""
+    import functools
     import time
     import urllib.request
 
@@ -76,8 +83,9 @@ def panel_run(rate_hz: float, duration_s: float, browser: bool) -> dict[str, Any
 
     rig = load_preset("thesis")
     with tempfile.TemporaryDirectory() as d:
-        panel = Panel(lambda: SimulatedRig(rig, plant="twin", rate_hz=rate_hz), Path(d) / "runs",
-                      settings=RunnerSettings(watchdog_s=0.5, max_missed_in_window=100))  # fmt: skip
+        settings = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100, realtime_priority=realtime)
+        factory = functools.partial(SimulatedRig, rig, plant="twin", rate_hz=rate_hz)
+        panel = Panel(factory, Path(d) / "runs", settings=settings, loop=loop)
         server = PanelServer(panel, "127.0.0.1", 0).start()
         pw = None
         try:
@@ -106,7 +114,7 @@ def panel_run(rate_hz: float, duration_s: float, browser: bool) -> dict[str, Any
                 pw.stop()
             server.stop()
             panel.close()
-    assert res is not None
+    assert res is not None, panel.error
     t = res.timing
     return {"lateness_p99_ms": t["lateness_p99_ms"], "missed_deadlines": t["missed_deadlines"]}
 
@@ -132,12 +140,20 @@ def main() -> None:
         for rate in (1000.0, 500.0):
             out[f"{rate:g}hz_realtime"] = rig_run(rate, args.duration, realtime=True)
     if args.panel:
-        alone = panel_run(1000.0, args.duration, browser=False)
-        shown = panel_run(1000.0, args.duration, browser=True)
+        # As ``hamlab panel`` runs by default: the loop in its own process, real-time priority
+        # where the OS allows; the same run through the panel with no browser is the baseline.
+        alone = panel_run(1000.0, args.duration, browser=False, realtime=True)
+        shown = panel_run(1000.0, args.duration, browser=True, realtime=True)
         out["runner_alone_lateness_p99_ms"] = alone["lateness_p99_ms"]
+        out["runner_alone_missed_deadlines"] = alone["missed_deadlines"]
         out["panel_lateness_p99_ms"] = shown["lateness_p99_ms"]
         out["panel_over_runner_alone"] = shown["lateness_p99_ms"] / alone["lateness_p99_ms"]
         out["panel_missed_deadlines"] = shown["missed_deadlines"]
+        # What each of the two choices buys: no real-time priority, and the loop in a thread.
+        for key, kw in (("panel_no_realtime", {}), ("panel_thread", {"loop": "thread", "realtime": True})):
+            r = panel_run(1000.0, args.duration, browser=True, **kw)  # type: ignore[arg-type]
+            out[f"{key}_lateness_p99_ms"] = r["lateness_p99_ms"]
+            out[f"{key}_missed_deadlines"] = r["missed_deadlines"]
     # The issue's keys, for the 1 kHz run.
     out.update({k: out["1000hz"][k] for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms",
                                                "missed_deadlines", "compute_p99_ms")})  # fmt: skip
@@ -147,7 +163,9 @@ def main() -> None:
     if args.panel:
         shown, alone = out["panel_lateness_p99_ms"], out["runner_alone_lateness_p99_ms"]
         print(f"panel: lateness p99 {shown:.4f} ms with chromium streaming, {alone:.4f} ms without "
-              f"(x{out['panel_over_runner_alone']:.2f})")  # fmt: skip
+              f"(x{out['panel_over_runner_alone']:.2f}); without real-time priority "
+              f"{out['panel_no_realtime_lateness_p99_ms']:.4f} ms, the loop in a thread "
+              f"{out['panel_thread_lateness_p99_ms']:.4f} ms")  # fmt: skip
     for key in [k for k in out if k.endswith("hz") or k.endswith("realtime")]:
         r = out[key]
         print(
@@ -162,5 +180,5 @@ def main() -> None:
         )
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # the panel's loop process is spawned: it imports this module
     main()

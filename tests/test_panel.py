@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import asyncio
 import faulthandler
+import functools
 import json
+import os
+import signal
+import subprocess
 import sys
 import time
 import urllib.error
@@ -66,10 +70,12 @@ class Client:
         return s  # type: ignore[no-any-return]
 
 
-@pytest.fixture
-def server(tmp_path: Path) -> Iterator[PanelServer]:
-    # 200 Hz: the rig loop shares the GIL with the server and the test's clients
-    panel = Panel(lambda: SimulatedRig(RIG, plant="twin", rate_hz=200.0), tmp_path / "runs", settings=CALM)
+@pytest.fixture(params=["thread", "process"])
+def server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[PanelServer]:
+    """A panel whose loop runs in a thread (200 Hz: it shares the GIL with the server and
+    the test's clients) or in its own process (``hamlab panel``'s default)."""
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    panel = Panel(factory, tmp_path / "runs", settings=CALM, loop=request.param)
     srv = PanelServer(panel, "127.0.0.1", 0).start()
     try:
         yield srv
@@ -147,6 +153,7 @@ def test_api_run_reference_gains_estop_and_past_runs(server: PanelServer) -> Non
     assert "param-change" in kinds and "operator-estop" in kinds and "trip" in kinds
     change = next(e for e in events if e["event"] == "param-change")
     assert change["after"] == {"gain": 12.5} and change["before"] == {"gain": 10.0}
+    assert change["applied"] == {"gain": 12.5}  # what the loop's own controller then held
 
     # a second run (a sine), stopped normally: both listed with their metrics
     status, body = c.call(
@@ -256,7 +263,7 @@ def test_a_gone_controller_stops_the_run_after_2_s(server: PanelServer) -> None:
     # its WebSocket open and no API call for 3 s: present, still running
     asyncio.run(_hold_socket(f"ws://127.0.0.1:{server.port}/api/ws?client=tab", 3.0))
     assert server.panel.running and server.panel.session is not None
-    assert not server.panel.session.interlocks.tripped
+    assert not server.panel.session.tripped
     t_closed = time.monotonic()
     # the tab closes: within 2 s (+ a tick) the run is stopped safely, the reason logged
     _wait(lambda: not server.panel.running, 4.0, "the unattended run to stop")
@@ -267,11 +274,11 @@ def test_a_gone_controller_stops_the_run_after_2_s(server: PanelServer) -> None:
     assert s["control"]["held"] is False  # control is free again
     events = [json.loads(x) for x in (Path(s["run_dir"]) / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "controller-gone" for e in events)
-    assert server.panel.session.rig.last_command == 0.0  # the safe command
+    assert server.panel.session.last_command == 0.0  # the safe command
 
 
 def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
-    panel = Panel(lambda: SimulatedRig(RIG, rate_hz=200.0), tmp_path / "runs", settings=CALM)
+    panel = Panel(functools.partial(SimulatedRig, RIG, rate_hz=200.0), tmp_path / "runs", settings=CALM)
     srv = PanelServer(panel, "127.0.0.1", 0, token="s3cret").start()
     try:
         assert Client(_base(srv), "x").call("GET", "/api/state")[0] == 401
@@ -282,10 +289,12 @@ def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
         panel.close()
 
 
-def test_closing_the_panel_mid_run_leaves_the_rig_safe(tmp_path: Path) -> None:
+@pytest.mark.parametrize("loop", ["thread", "process"])
+def test_closing_the_panel_mid_run_leaves_the_rig_safe(tmp_path: Path, loop: str) -> None:
     """Ctrl-C on ``hamlab panel`` closes the server and the panel: a running session ends
     at the next sample, in the safe state, its record complete."""
-    panel = Panel(lambda: SimulatedRig(RIG, plant="twin", rate_hz=200.0), tmp_path / "runs", settings=CALM)
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    panel = Panel(factory, tmp_path / "runs", settings=CALM, loop=loop)
     srv = PanelServer(panel, "127.0.0.1", 0).start()
     c = Client(_base(srv), "operator")
     _start_manual(c, srv)
@@ -293,8 +302,90 @@ def test_closing_the_panel_mid_run_leaves_the_rig_safe(tmp_path: Path) -> None:
     assert session is not None and run_dir is not None
     srv.stop()
     panel.close()
-    assert not panel.running and session.rig.last_command == 0.0
+    assert not panel.running and session.last_command == 0.0
     stop = json.loads((run_dir / "stop.json").read_text())
     assert stop["completed"] and stop["reason"] == "callback"
     events = [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "operator-stop" and "closing" in e.get("message", "") for e in events)
+
+
+# -- the loop in its own process (``hamlab panel --loop process``) ---------------------------
+def _events(run_dir: Path) -> list[dict[str, Any]]:
+    return [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
+
+
+def _process_gone(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return True
+    return "State:\tZ" in status  # a zombie has ended; only its parent's wait is left
+
+
+def test_a_killed_loop_process_is_a_trip_and_the_panel_makes_the_rig_safe(tmp_path: Path) -> None:
+    """The loop's process dies without finishing (kill -9, a crashing driver): the panel
+    reports a hardware trip with the reason, records it in the run's events, and writes
+    the safe command from its own process; the next run starts normally."""
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    panel = Panel(factory, tmp_path / "runs", settings=CALM, loop="process")
+    try:
+        panel.start("op", {"reference": {"kind": "sine", "amplitude_deg": 10, "frequency_hz": 0.5}})
+        _wait(lambda: len(panel.session.rows) > 100, 30.0, "the first samples")  # type: ignore[union-attr]
+        pid = panel.snapshot("op")["loop"]["pid"]
+        assert panel.snapshot("op")["loop"]["mode"] == "process" and pid != os.getpid()
+        os.kill(pid, signal.SIGKILL)
+        _wait(lambda: not panel.running, 10.0, "the panel to see the loop's end")
+        s = panel.snapshot("op")
+        assert s["state"] == "tripped" and s["trip"]["reason"] == "hardware backend failed"
+        assert "ended without finishing" in s["trip"]["detail"] and "-9" in s["error"]
+        assert panel.session is not None and panel.session.last_command == 0.0
+        assert panel.run_dir is not None
+        assert any(e["event"] == "error" and "made safe" in e["message"] for e in _events(panel.run_dir))
+        # the next run: a fresh process
+        panel.start("op", {"reference": {"kind": "manual", "angle_deg": 0.0}, "duration_s": 1.0})
+        panel.wait(30.0)
+        assert panel.result is not None and panel.result.stopped_by == "clock", panel.error
+        assert panel.snapshot("op")["loop"]["pid"] != pid
+    finally:
+        panel.close()
+
+
+def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
+    """``hamlab panel`` killed with SIGKILL mid-run (no Ctrl-C, no cleanup): its loop's
+    process sees the pipe close, trips to the safe state at once and ends the run with a
+    complete run directory that says why."""
+    out = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "hamlab", "panel", "--port", "0", "--rate", "200", "--out", str(out),
+           "--plant", "twin", "--watchdog", "500", "--max-missed", "100"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        while line and " at http" not in line:
+            line = proc.stdout.readline()
+        assert " at http" in line, line
+        c = Client(line.split(" at ", 1)[1].strip(), "script")
+        status, body = c.call("POST", "/api/start", {"reference": {"kind": "manual", "angle_deg": 5.0}})
+        assert status == 200, body
+        _wait(lambda: c.state()["timing"]["samples"] > 200, 30.0, "the first samples")
+        s = c.state()
+        pid, run_dir = s["loop"]["pid"], Path(s["run_dir"])
+        proc.kill()
+        proc.wait(10)
+        t_killed = time.monotonic()
+        _wait(lambda: (run_dir / "stop.json").is_file(), 10.0, "the loop to end its run")
+        assert time.monotonic() - t_killed < 2.0
+        stop = json.loads((run_dir / "stop.json").read_text())
+        assert stop["trip"]["reason"] == "e-stop pressed"
+        assert "panel's process is gone" in stop["trip"]["detail"]
+        assert stop["trip"]["command_after"] == 0.0
+        assert any(e["event"] == "panel-gone" for e in _events(run_dir))
+        frame = __import__("pandas").read_csv(run_dir / "signals.csv")
+        assert frame["written"].iloc[-1] == 0.0
+        _wait(lambda: _process_gone(pid), 10.0, "the loop's process to exit")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()

@@ -7,6 +7,7 @@ page's own data sources and the run directory.
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import time
@@ -60,7 +61,9 @@ def browser() -> Iterator[Any]:
 
 
 def _serve(tmp_path: Path, host: str = "127.0.0.1", token: str | None = None) -> PanelServer:
-    panel = Panel(lambda: SimulatedRig(RIG, plant="twin", rate_hz=RATE_HZ), tmp_path / "runs", settings=CALM)
+    # the loop in its own process, as ``hamlab panel`` runs it
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=RATE_HZ)
+    panel = Panel(factory, tmp_path / "runs", settings=CALM, loop="process")
     return PanelServer(panel, host, 0, token=token).start()
 
 
@@ -129,9 +132,10 @@ def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, brow
     _click(page, "E-STOP")
     _wait(lambda: _state(page) == "tripped", 10, "the page to show the trip")
     _wait(lambda: (run_dir / "stop.json").is_file(), 20, "the run to end")
-    assert panel.session is not None and panel.session.rig.last_command == 0.0
+    assert panel.session is not None and panel.session.last_command == 0.0
     events = [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
-    assert any(e["event"] == "param-change" and e["after"] == {"gain": 12.5} for e in events)
+    # the loop's process took the new gain (what its controller held, recorded there)
+    assert any(e["event"] == "param-change" and e["applied"] == {"gain": 12.5} for e in events)
     trip = next(e for e in events if e["event"] == "trip")
     assert trip["code"] == 22  # TRIP_ESTOP
     frame = pd.read_csv(run_dir / "signals.csv")
@@ -213,7 +217,7 @@ def test_a_closed_tab_that_controls_stops_the_run_safely(server: PanelServer, br
     assert run_dir is not None
     page.context.close()  # the operator closes the tab: its Bokeh session ends
     _wait(lambda: not panel.running, 15, "the unattended run to stop")
-    assert panel.session is not None and panel.session.rig.last_command == 0.0
+    assert panel.session is not None and panel.session.last_command == 0.0
     assert panel.state == "tripped" and "controlling client was gone" in panel.last_trip()["detail"]  # type: ignore[index]
     events = [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "controller-gone" for e in events)

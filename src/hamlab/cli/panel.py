@@ -18,7 +18,7 @@ from hamlab.cli.rig import (
     _RIG_FILE,
     _SIM_PLANT,
     _WATCHDOG,
-    _make_rig,
+    RigFactory,
     runner_settings,
 )
 
@@ -38,6 +38,22 @@ LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 @_WATCHDOG
 @_MAX_MISSED
 @click.option(
+    "--loop",
+    type=click.Choice(["process", "thread"]),
+    default="process",
+    show_default=True,
+    help="Run the control loop in its own process (the web server never delays it) or in "
+    "a thread of the panel's.",
+)
+@click.option(
+    "--realtime/--no-realtime",
+    default=True,
+    show_default=True,
+    help="Ask for real-time priority (SCHED_FIFO) and locked memory for the loop where the OS "
+    "allows (root or CAP_SYS_NICE; the run's events say what it got). A browser on the same "
+    "cores otherwise delays the loop's wake-ups.",
+)
+@click.option(
     "--out",
     type=click.Path(path_type=Path),
     default=Path("runs"),
@@ -55,25 +71,30 @@ def panel(
     rate: float | None,
     watchdog_ms: float | None,
     max_missed: int,
+    loop: str,
+    realtime: bool,
     out: Path,
 ) -> None:
     """Serve the live front panel: choose a reference and a controller, tune its gains live,
     Start, Stop, E-stop (Space or Escape), and watch the signals.
 
     Bound beyond localhost, every API call needs the random token in the printed URL.
-    Ctrl-C stops any run safely and exits.
+    Ctrl-C stops any run safely and exits. Each run's loop runs in its own process (``--loop
+    process``): if the panel's process dies, the loop trips to the safe state at once.
     """
     from hamlab.panel.server import PanelServer, require_bokeh
     from hamlab.panel.state import Panel
 
     require_bokeh()  # the install hint before anything else
-    _make_rig(backend, rig_file, preset, plant, rate_hz=rate)  # a bad --backend fails here, in one line
-    settings = runner_settings(watchdog_ms, max_missed)
+    factory = RigFactory.from_command(backend, rig_file, preset, plant, rate_hz=rate)
+    factory()  # a bad --backend fails here, in one line
+    settings = runner_settings(watchdog_ms, max_missed, realtime)
     the_panel = Panel(
-        lambda: _make_rig(backend, rig_file, preset, plant, rate_hz=rate),
+        factory,
         out,
         settings=settings,
         start_document={"backend_option": backend, "argv": sys.argv},
+        loop=loop,
     )
     token = None if host in LOCAL_HOSTS else secrets.token_urlsafe(24)
     server = PanelServer(the_panel, host, port, token)

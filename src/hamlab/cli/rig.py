@@ -7,6 +7,7 @@ import math
 import signal
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,33 @@ def runner_settings(watchdog_ms: float | None, max_missed: int, realtime: bool =
         watchdog_s=None if watchdog_ms is None else watchdog_ms / 1e3,
         max_missed_in_window=max_missed,
     )
+
+
+@dataclass(frozen=True)
+class RigFactory:
+    """The rig a command's options name, made anew on each call; picklable, so the panel's
+    loop process can make it (the command's ``--set`` fields travel with it)."""
+
+    backend: str
+    rig_file: str
+    preset: str
+    plant: str
+    rate_hz: float | None = None
+    set_fields: tuple[dict[str, Any], list[str]] = field(default_factory=lambda: ({}, []))
+
+    @classmethod
+    def from_command(
+        cls, backend: str, rig_file: str, preset: str, plant: str, rate_hz: float | None = None
+    ) -> RigFactory:
+        ctx = click.get_current_context(silent=True)
+        sets: tuple[dict[str, Any], list[str]] = ctx.meta.get("hamlab.set", ({}, [])) if ctx else ({}, [])
+        return cls(backend, rig_file, preset, plant, rate_hz, sets)
+
+    def __call__(self) -> Any:
+        ctx = click.Context(click.Command("hamlab"))
+        ctx.meta["hamlab.set"] = self.set_fields
+        with ctx:  # load_rig reads the --set fields from the current context
+            return _make_rig(self.backend, self.rig_file, self.preset, self.plant, rate_hz=self.rate_hz)
 
 
 def _make_rig(

@@ -18,6 +18,7 @@ permission to make the rig safe.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -35,6 +36,7 @@ from hamlab.errors import ConfigError, HamlabError
 from hamlab.loop import interlocks as il
 from hamlab.panel.reference import RampedReference
 from hamlab.rig.base import Rig
+from hamlab.rig.isolated import ProcessSession, SessionHandle, SessionJob, ThreadSession
 from hamlab.rig.runner import RigRunResult, RigSession, RunnerSettings
 from hamlab.sim.references import Reference, Sine, Step
 
@@ -120,7 +122,13 @@ class Panel:
         default_duration_s: float = 600.0,
         start_document: dict[str, Any] | None = None,
         now: Callable[[], float] = time.monotonic,
+        loop: str = "thread",
     ) -> None:
+        if loop not in ("thread", "process"):
+            raise ConfigError(f"loop = {loop!r}: expected 'thread' or 'process'")
+        #: Where each run's loop runs: a thread of this process, or its own process
+        #: (:mod:`hamlab.rig.isolated`; ``rig_factory`` must then be picklable).
+        self.loop = loop
         self._factory = rig_factory
         self.out = Path(out)
         self.rate_hz = rate_hz
@@ -135,18 +143,20 @@ class Panel:
         self.plant_kind = self._rig.plant_kind
         self.backend = self._rig.kind
         self.controller: Controller = make_controller("backstepping", self.params, self.plant_kind)
-        self.session: RigSession | None = None
+        #: The changes made to the controller since it was chosen (a process run rebuilds it).
+        self._changes: dict[str, Any] = {}
+        self.session: SessionHandle | None = None
         self.reference: Reference | None = None
         self.reference_spec: dict[str, Any] = {"kind": "manual", "angle_deg": 0.0}
         self.run_dir: Path | None = None
-        self.result: RigRunResult | None = None
-        self.error = ""
-        self._thread: threading.Thread | None = None
+        self._next: ProcessSession | None = None
+        if loop == "process":
+            self._warm_next()
         self.owner: str | None = None
         self._owner_seen = 0.0
         self._sockets: dict[str, int] = {}
         self._cursor = 0
-        self._tele_session: RigSession | None = None
+        self._tele_session: SessionHandle | None = None
         self.gone_events = 0
 
     # -- control ----------------------------------------------------------------------
@@ -193,11 +203,11 @@ class Panel:
             if self.owner is None or self._sockets.get(self.owner, 0) > 0:
                 return False
             s = self.session
-            if s is not None and self.running and s.clock.t0 != s.clock.t0:
+            if s is not None and self.running and s.t0 != s.t0:
                 return False  # still warming up: the 2 s count from the run's first sample
             seen = self._owner_seen
             if s is not None and self.running and self._now is time.monotonic:
-                seen = max(seen, s.clock.t0)  # both on the monotonic clock
+                seen = max(seen, s.t0)  # both on the monotonic clock (one per machine)
             gone = self._now() - seen
             if gone <= self.gone_after_s:
                 return False
@@ -205,10 +215,8 @@ class Panel:
             s = self.session
             if s is not None and self.running:
                 detail = f"the controlling client was gone for {gone:.1f} s (no WebSocket, no API call)"
-                if s.recorder is not None:
-                    s.recorder.event("controller-gone", self._t_session(), gone_s=gone, message=detail)
-                s.trip(il.TRIP_ESTOP, detail=detail)
-                s.clock.stop = True
+                s.event("controller-gone", self._t_session(), gone_s=gone, message=detail)
+                s.trip(il.TRIP_ESTOP, detail)
                 self.gone_events += 1
             return True
 
@@ -218,20 +226,20 @@ class Panel:
     # -- runs -------------------------------------------------------------------------
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self.session is not None and self.session.alive
 
     @property
     def state(self) -> str:
         s = self.session
-        if s is not None and s.interlocks.tripped:
+        if s is not None and s.tripped:
             return "tripped"
         return "running" if self.running else "idle"
 
     def _t_session(self) -> float:
         s = self.session
-        if s is None or s.clock.t0 != s.clock.t0:
+        if s is None or s.t0 != s.t0:
             return 0.0
-        return time.monotonic() - s.clock.t0
+        return time.monotonic() - s.t0
 
     def _limits(self) -> tuple[float, float]:
         sf = self.params.safety
@@ -293,6 +301,7 @@ class Panel:
                 raise ConfigError(f"controller = {name!r}: expected one of {', '.join(CONTROLLER_NAMES)}")
             if name != self.controller.name:
                 self.controller = make_controller(name, self.params, self.plant_kind)
+                self._changes = {}
 
     def start(self, client: str, body: dict[str, Any]) -> dict[str, Any]:
         """Start a run recording to ``<out>/panel-<UTC time>/``."""
@@ -309,41 +318,49 @@ class Panel:
                 raise ConfigError(f"duration_s = {duration!r}: expected seconds in (0, 86400]")
             if "controller" in body:
                 self.select_controller(client, body["controller"])
-            rig = self._rig if self._rig is not None else self._factory()
-            self._rig = None
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
             run_dir = self.out / f"panel-{stamp}"
-            self.controller.reset()
-            rig.configure()
-            try:
-                session = RigSession(
-                    rig,
-                    self.controller,
-                    reference,
-                    duration_s=duration,
-                    rate_hz=self.rate_hz,
-                    out=run_dir,
-                    start_document={**self.start_document, "source": "hamlab panel", "panel_reference": spec},
-                    settings=self.settings,
-                )
-            except BaseException:
-                rig.close()
-                raise
-            self.session, self.reference, self.reference_spec = session, reference, spec
-            self.run_dir, self.result, self.error = run_dir, None, ""
-            self._thread = threading.Thread(
-                target=self._run, args=(session, rig), name="hamlab-panel-session", daemon=True
+            job = SessionJob(
+                rig_factory=self._factory,
+                controller=self.controller.name,
+                controller_changes=dict(self._changes),
+                reference=reference,
+                duration_s=duration,
+                rate_hz=self.rate_hz,
+                out=run_dir,
+                start_document={**self.start_document, "source": "hamlab panel", "panel_reference": spec},
+                settings=self.settings,
             )
-            self._thread.start()
+            session = self._start_thread(job) if self.loop == "thread" else self._start_process(job)
+            self.session, self.reference, self.reference_spec = session, reference, spec
+            self.run_dir = run_dir
             return {"run": run_dir.name}
 
-    def _run(self, session: RigSession, rig: Rig) -> None:
-        try:
-            self.result = session.run()
-        except Exception as exc:  # the runner tripped, made the rig safe and logged it
-            self.error = f"{type(exc).__name__}: {exc}"
-        finally:
-            rig.close()
+    def _start_thread(self, job: SessionJob) -> ThreadSession:
+        if self._rig is not None:  # the rig made for the panel's own use is the first run's
+            rig, self._rig = self._rig, None
+            job = dataclasses.replace(job, rig_factory=lambda: rig)
+        return ThreadSession(job, self.controller, job.reference)
+
+    def _start_process(self, job: SessionJob) -> ProcessSession:
+        # Validate the job here, on the rig the panel holds (never configured): a bad job is
+        # refused in one line now, not from the child a second later.
+        assert self._rig is not None
+        self.controller.reset()
+        check = RigSession(
+            self._rig, self.controller, job.reference, duration_s=job.duration_s,
+            rate_hz=job.rate_hz, settings=job.settings,
+        )  # fmt: skip
+        worker = self._next if self._next is not None and self._next.ready else ProcessSession()
+        self._next = None
+        worker.start(job, rate_hz=check.rate_hz, input_unit=self._rig.input_unit)
+        self._warm_next()
+        return worker
+
+    def _warm_next(self) -> None:
+        """Spawn the next run's process now (it imports the loop while the operator waits)."""
+        if self._next is None:
+            self._next = ProcessSession()
 
     def stop(self, client: str) -> None:
         """End the run normally at the next sample (the rig ends safe)."""
@@ -352,9 +369,8 @@ class Panel:
             s = self.session
             if s is None or not self.running:
                 raise Refused(409, "no run is going")
-            if s.recorder is not None:
-                s.recorder.event("operator-stop", self._t_session())
-            s.clock.stop = True
+            s.event("operator-stop", self._t_session())
+            s.stop()
 
     def estop(self, client: str) -> None:
         """The e-stop, from any client (no control needed): safe now, the run ends."""
@@ -362,8 +378,7 @@ class Panel:
             s = self.session
             if s is None or not self.running:
                 return
-            if s.recorder is not None:
-                s.recorder.event("operator-estop", self._t_session(), controlling=client == self.owner)
+            s.event("operator-estop", self._t_session(), controlling=client == self.owner)
         s.estop()
 
     def set_params(self, client: str, changes: Any) -> dict[str, Any]:
@@ -375,16 +390,11 @@ class Panel:
                 if name in READ_ONLY_FIELDS:
                     raise ConfigError(f"{name}: set by the session (the loop rate); not editable here")
             before = {k: getattr(self.controller.settings, k, None) for k in changes}
-            self.controller.update(**changes)
+            self.controller.update(**changes)  # validated here: refused in one line, or taken
+            self._changes.update(changes)
             s = self.session
-            if s is not None and self.running and s.recorder is not None:
-                s.recorder.event(
-                    "param-change",
-                    self._t_session(),
-                    controller=self.controller.name,
-                    before=before,
-                    after=changes,
-                )
+            if s is not None and self.running:  # the loop's controller records what it took
+                s.apply_params(changes, self._t_session(), controller=self.controller.name, before=before)
             return dict(self.controller.settings.model_dump())
 
     def set_reference(self, client: str, body: Any) -> None:
@@ -397,48 +407,72 @@ class Panel:
             if not self.running or not isinstance(ref, RampedReference):
                 raise Refused(409, "no manual run is going: start one with reference kind 'manual'")
             self._check_angle("angle_deg", math.radians(a), math.radians(a))
-            ref.move_to(math.radians(a), self._t_session())
+            t = self._t_session()
+            ref.move_to(math.radians(a), t)
+            assert self.session is not None
+            self.session.move_reference(math.radians(a), t)
             self.reference_spec = {"kind": "manual", "angle_deg": a}
 
     def close(self) -> None:
         """End any run (normally) and wait for the rig to be safe and closed."""
         with self._lock:
-            s, t = self.session, self._thread
-            if s is not None and t is not None and t.is_alive():
-                if s.recorder is not None:
-                    s.recorder.event("operator-stop", self._t_session(), message="the panel is closing")
-                s.clock.stop = True
-        if t is not None:
-            t.join(timeout=30.0)
+            s = self.session
+            if s is not None and s.alive:
+                s.event("operator-stop", self._t_session(), message="the panel is closing")
+                s.stop()
+        if s is not None:
+            s.join(30.0)
+            if isinstance(s, ProcessSession):
+                s.close()
+        if self._next is not None:
+            self._next.close()
+            self._next = None
         if self._rig is not None:
             self._rig.close()
             self._rig = None
 
     def wait(self, timeout_s: float = 10.0) -> None:
-        t = self._thread
-        if t is not None:
-            t.join(timeout_s)
+        s = self.session
+        if s is not None:
+            s.join(timeout_s)
+
+    @property
+    def result(self) -> RigRunResult | None:
+        """The last run's result, once it has ended."""
+        s = self.session
+        return None if s is None or s.alive else s.result
+
+    @property
+    def error(self) -> str:
+        """Why the last run failed (its exception, or its process's end), or ""."""
+        s = self.session
+        return "" if s is None else s.error
 
     # -- reading ----------------------------------------------------------------------
     def timing(self) -> dict[str, Any]:
         s = self.session
         if s is None:
             return {"lateness_p99_ms": None, "missed_deadlines": 0, "samples": 0}
-        n = max(1, round(s.rate_hz))
-        late = s.clock.lateness_s[-n:]  # a slice of a list the loop appends to
+        late = s.lateness_recent_s(max(1, round(s.rate_hz)))  # the last second
         return {
-            "lateness_p99_ms": float(np.percentile(np.asarray(late), 99) * 1e3) if late else None,
-            "missed_deadlines": int(s.clock.missed_total),
+            "lateness_p99_ms": float(np.nanpercentile(np.asarray(late), 99) * 1e3) if len(late) else None,
+            "missed_deadlines": s.missed_total,
             "samples": len(s.rows),
             "rate_hz": s.rate_hz,
         }
 
+    def loop_info(self) -> dict[str, Any]:
+        """Where the loop runs: ``mode`` (thread or process) and the process's id."""
+        s = self.session
+        pid = s.pid if isinstance(s, ProcessSession) else None
+        return {"mode": self.loop, "pid": pid}
+
     def last_trip(self) -> dict[str, Any] | None:
         s = self.session
-        ev = s.interlocks.event() if s is not None else None
+        ev = s.trip_event() if s is not None else None
         if ev is None or s is None:
             return None
-        detail = ev.detail or s.detail
+        detail = ev.detail
         return {
             "reason": ev.reason,
             "detail": detail,
@@ -461,6 +495,7 @@ class Panel:
                     "trip": self.last_trip(),
                     "error": self.error,
                     "timing": self.timing(),
+                    "loop": self.loop_info(),
                     "controller": {
                         "name": self.controller.name,
                         "names": list(CONTROLLER_NAMES),
@@ -526,7 +561,7 @@ class Panel:
                 cols["rod_position_m"].append(r[9])
                 cols["biceps_pressure_pa"].append(r[10])
                 cols["triceps_pressure_pa"].append(r[11])
-            msg["command_unit"] = s.rig.input_unit
+            msg["command_unit"] = s.input_unit
         msg["signals"] = cols
         return _clean_dict(msg)
 

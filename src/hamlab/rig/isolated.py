@@ -1,0 +1,638 @@
+"""A rig session in its own process, so the loop never shares an interpreter (or its GIL)
+with a web server, a plotting library or a browser's callbacks.
+
+The panel (:mod:`hamlab.panel`) runs each session through a *handle*. Two exist, with one
+interface: :class:`ThreadSession` runs the :class:`~hamlab.rig.runner.RigSession` in a
+thread of the caller's process (what scripts and most tests use), :class:`ProcessSession`
+in a child process (what ``hamlab panel`` uses by default, ``--loop process``).
+
+Why a process. In one interpreter the loop must take the GIL back after every sleep; a
+Tornado or Bokeh callback holding it delays the sample by up to the switch interval, and
+a browser on the same two cores makes that frequent (measured here: the loop's lateness
+p99 went from 0.28 ms alone to 2.2 ms with a streaming page). In a child process the
+loop's interpreter runs nothing else.
+
+The hand-off is lock-free and one-way per direction:
+
+* **loop → panel**: a shared-memory block (:class:`SharedTelemetry`) holds a ring of the
+  last rows (the columns of ``signals.csv``), the number of rows ever written, the clock's
+  start and missed deadlines, the last command written, and the interlocks' own state
+  array (the loop latches trips into it directly, so the panel sees a trip the sample it
+  happens). The loop writes a row, *then* the count: a reader that takes the count first
+  reads only complete rows (x86 and ARM keep a single writer's stores in order for a
+  reader of the count; the ring is far longer than a telemetry tick, so no row is
+  rewritten under a reader).
+* **panel → loop**: a pipe of small commands (stop, e-stop, trip, parameter changes,
+  setpoint moves, events to record), read by a thread of the child that sleeps on the
+  pipe. Results come back on the same pipe at the end.
+
+Safety across the process boundary, each exit path tested:
+
+* the panel process dies (killed, crashed): the child's pipe closes, and the child trips
+  to the safe state at once and ends the run (reason ``e-stop``, detail "the panel's
+  process is gone"), with the run directory complete;
+* the child dies without finishing (killed, a segfault in a driver): the panel reports it
+  as the run's error, records the event in the run's ``events.jsonl``, and makes the rig
+  safe from its own process (a new backend object, configured, safe command written,
+  closed), since nothing else will;
+* Ctrl-C reaches both (one process group): the child trips on SIGINT as a ``rig run``
+  does, the panel then closes;
+* a child that will not end when asked is terminated (SIGTERM: its handler trips it).
+
+The child is spawned (never forked from a process with a web server's threads) and kept
+warm: the next run's process is started, and has imported the loop's modules, while the
+operator is still choosing a reference.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import multiprocessing as mp
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from hamlab.control.base import Controller
+from hamlab.loop.interlocks import TripEvent, event_from_state
+from hamlab.rig.base import Rig
+from hamlab.rig.recorder import COLUMNS
+from hamlab.rig.runner import RigRunResult, RigSession, RowBuffer, RunnerSettings
+from hamlab.sim.references import Reference
+
+FloatArray = npt.NDArray[np.float64]
+
+N_COLUMNS = len(COLUMNS)
+#: Header slots: rows ever written, missed deadlines, the clock's t0, last command.
+_H_ROWS, _H_MISSED, _H_T0, _H_COMMAND = 0, 1, 2, 3
+_HEADER = 8
+#: Room for the interlocks' state array.
+_INTERLOCK_SLOTS = 64
+#: Rows of the ring: 16 s at 1 kHz (a telemetry tick reads 50 ms of them).
+RING_ROWS = 16384
+#: A reader keeps this many rows away from the one being written.
+_RING_MARGIN = 1024
+
+
+class SharedTelemetry:
+    """The loop's live record in shared memory (see the module docstring)."""
+
+    def __init__(self, buffer: Any, capacity: int = RING_ROWS) -> None:
+        arr = np.frombuffer(buffer, dtype=np.float64)
+        need = _HEADER + _INTERLOCK_SLOTS + capacity * N_COLUMNS
+        if arr.size < need:
+            raise ValueError(f"shared block of {arr.size} floats; {need} needed")
+        self.capacity = int(capacity)
+        self.header = arr[:_HEADER]
+        self.interlocks = arr[_HEADER : _HEADER + _INTERLOCK_SLOTS]
+        self.ring = arr[_HEADER + _INTERLOCK_SLOTS : need].reshape(capacity, N_COLUMNS)
+
+    @staticmethod
+    def allocate(ctx: Any, capacity: int = RING_ROWS) -> Any:
+        raw = ctx.RawArray("d", _HEADER + _INTERLOCK_SLOTS + capacity * N_COLUMNS)
+        view = np.frombuffer(raw, dtype=np.float64)
+        view[:] = 0.0
+        view[_H_T0] = math.nan
+        view[_H_COMMAND] = math.nan
+        return raw
+
+    @property
+    def rows_written(self) -> int:
+        return int(self.header[_H_ROWS])
+
+
+class _SharedRowBuffer(RowBuffer):
+    """The child's row buffer: the session's own, and a copy of each row into the ring."""
+
+    def __init__(self, maxlen: int, shared: SharedTelemetry, session: RigSession) -> None:
+        super().__init__(maxlen)
+        self._shared = shared
+        self._session = session
+
+    def append(self, row: tuple[float, ...]) -> None:
+        super().append(row)
+        sh, n = self._shared, len(self)
+        sh.ring[(n - 1) % sh.capacity] = row
+        h = sh.header
+        h[_H_MISSED] = self._session.clock.missed_total
+        h[_H_T0] = self._session.clock.t0
+        h[_H_COMMAND] = row[13]
+        h[_H_ROWS] = n  # last: a reader that sees n sees row n - 1 whole
+
+
+class SharedRows:
+    """The panel's read-only view of the ring: ``len()``, ``first_index``, ``rows[i]``."""
+
+    def __init__(self, shared: SharedTelemetry) -> None:
+        self._shared = shared
+
+    def __len__(self) -> int:
+        return self._shared.rows_written
+
+    def __bool__(self) -> bool:
+        return len(self) > 0
+
+    @property
+    def first_index(self) -> int:
+        return max(0, len(self) - (self._shared.capacity - _RING_MARGIN))
+
+    def __getitem__(self, i: int) -> tuple[float, ...]:
+        n = len(self)
+        j = i + n if i < 0 else i
+        if not self.first_index <= j < n:
+            raise IndexError(f"row {i} is not in the live ring (rows {self.first_index} to {n - 1})")
+        return tuple(self._shared.ring[j % self._shared.capacity].tolist())
+
+    def window(self) -> list[tuple[float, ...]]:
+        n = len(self)
+        return [self[i] for i in range(self.first_index, n)]
+
+
+@dataclass(frozen=True)
+class SessionJob:
+    """Everything a session needs, picklable: the child builds the rig and controller."""
+
+    rig_factory: Callable[[], Rig]
+    controller: str
+    controller_changes: dict[str, Any]
+    reference: Reference
+    duration_s: float
+    rate_hz: float | None = None
+    out: Path | None = None
+    start_document: dict[str, Any] = field(default_factory=dict)
+    settings: RunnerSettings | None = None
+
+
+class SessionHandle(Protocol):
+    """What the panel uses of a running session, in a thread or in a process."""
+
+    rate_hz: float
+    input_unit: str
+    rows: Any
+    result: RigRunResult | None
+    error: str
+
+    @property
+    def alive(self) -> bool: ...
+    @property
+    def t0(self) -> float: ...
+    @property
+    def missed_total(self) -> int: ...
+    @property
+    def last_command(self) -> float: ...
+    @property
+    def tripped(self) -> bool: ...
+    def trip_event(self) -> TripEvent | None: ...
+    def lateness_recent_s(self, n: int) -> Sequence[float]: ...
+    def event(self, kind: str, t_s: float, **data: Any) -> None: ...
+    def trip(self, code: int, detail: str) -> None: ...
+    def stop(self) -> None: ...
+    def estop(self) -> None: ...
+    def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None: ...
+    def move_reference(self, angle_rad: float, t_s: float) -> None: ...
+    def join(self, timeout_s: float | None = None) -> None: ...
+
+
+# -- in a thread of this process ----------------------------------------------------------
+class ThreadSession:
+    """A :class:`RigSession` in a thread of this process; the controller and reference are
+    the caller's own objects (a parameter change made on them is the session's)."""
+
+    def __init__(self, job: SessionJob, controller: Controller, reference: Reference) -> None:
+        rig = job.rig_factory()
+        self.rig = rig
+        controller.reset()
+        rig.configure()
+        try:
+            self.session = RigSession(
+                rig,
+                controller,
+                reference,
+                duration_s=job.duration_s,
+                rate_hz=job.rate_hz,
+                out=job.out,
+                start_document=job.start_document,
+                settings=job.settings,
+            )
+        except BaseException:
+            rig.close()
+            raise
+        self.rate_hz = self.session.rate_hz
+        self.input_unit = rig.input_unit
+        self.rows: Any = self.session.rows
+        self.result: RigRunResult | None = None
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, name="hamlab-panel-session", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.result = self.session.run()
+        except Exception as exc:  # the runner tripped, made the rig safe and logged it
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.rig.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    @property
+    def t0(self) -> float:
+        return self.session.clock.t0
+
+    @property
+    def missed_total(self) -> int:
+        return int(self.session.clock.missed_total)
+
+    @property
+    def last_command(self) -> float:
+        return float(self.rig.last_command)
+
+    @property
+    def tripped(self) -> bool:
+        return self.session.interlocks.tripped
+
+    def trip_event(self) -> TripEvent | None:
+        ev = self.session.interlocks.event()
+        if ev is not None and not ev.detail and self.session.detail:
+            ev = _with_detail(ev, self.session.detail)
+        return ev
+
+    def lateness_recent_s(self, n: int) -> Sequence[float]:
+        return self.session.clock.lateness_s[-n:]  # a slice of a list the loop appends to
+
+    def event(self, kind: str, t_s: float, **data: Any) -> None:
+        if self.session.recorder is not None:
+            self.session.recorder.event(kind, t_s, **data)
+
+    def trip(self, code: int, detail: str) -> None:
+        self.session.trip(code, detail=detail)
+        self.session.clock.stop = True
+
+    def stop(self) -> None:
+        self.session.clock.stop = True
+
+    def estop(self) -> None:
+        self.session.estop()
+
+    def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None:
+        # the caller changed its controller, which is the session's: record what it holds
+        _param_event(self.session, changes, t_s, event)
+
+    def move_reference(self, angle_rad: float, t_s: float) -> None:
+        del angle_rad, t_s  # the caller moved its reference, which is the session's
+
+    def join(self, timeout_s: float | None = None) -> None:
+        self._thread.join(timeout_s)
+
+
+def _param_event(session: RigSession, changes: dict[str, Any], t_s: float, event: dict[str, Any]) -> None:
+    """The ``param-change`` event, with ``applied``: what the loop's controller now holds."""
+    if session.recorder is not None:
+        held = session.controller.settings
+        applied = {k: getattr(held, k, None) for k in changes}
+        session.recorder.event("param-change", t_s, **event, after=changes, applied=applied)
+
+
+def _with_detail(ev: TripEvent, detail: str) -> TripEvent:
+    import dataclasses
+
+    return dataclasses.replace(ev, detail=detail)
+
+
+def _with_command(ev: TripEvent, command: float) -> TripEvent:
+    import dataclasses
+
+    return dataclasses.replace(ev, command_after=command)
+
+
+# -- in a child process -------------------------------------------------------------------
+def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
+    """The child: import everything, say ready, take one job, run it, report, exit."""
+    # warm imports while the operator chooses (the loop's first sample must not wait)
+    import hamlab.control.registry
+    import hamlab.panel.reference
+    import hamlab.rig.simulated  # noqa: F401
+
+    shared = SharedTelemetry(raw, capacity)
+    send_lock = threading.Lock()
+
+    def send(*msg: Any) -> None:
+        with send_lock, contextlib.suppress(OSError, ValueError):
+            conn.send(msg)
+
+    send("ready")
+    try:
+        msg = conn.recv()
+    except (EOFError, OSError):
+        return  # the panel went before giving a job
+    if msg[0] != "job":
+        return
+    job: SessionJob = msg[1]
+    rig: Rig | None = None
+    try:
+        from hamlab.control.registry import make_controller
+
+        rig = job.rig_factory()
+        ctrl = make_controller(job.controller, rig.params, rig.plant_kind)
+        if job.controller_changes:
+            ctrl.update(**job.controller_changes)
+        rig.configure()
+        session = RigSession(
+            rig,
+            ctrl,
+            job.reference,
+            duration_s=job.duration_s,
+            rate_hz=job.rate_hz,
+            out=job.out,
+            start_document=job.start_document,
+            settings=job.settings,
+        )
+        state = session.interlocks.state
+        if state.size > _INTERLOCK_SLOTS:
+            raise ValueError(f"the interlocks' state has {state.size} slots; the block {_INTERLOCK_SLOTS}")
+        view = shared.interlocks[: state.size]
+        view[:] = state
+        session.interlocks.state = view  # the loop latches trips where the panel reads them
+        session.rows = _SharedRowBuffer(round(120.0 * session.rate_hz), shared, session)
+    except BaseException as exc:
+        if rig is not None:
+            rig.close()
+        send("failed", f"{type(exc).__name__}: {exc}", None)
+        return
+    finished = threading.Event()
+    listener = threading.Thread(
+        target=_listen, args=(conn, session, shared, finished, send), name="hamlab-loop-commands", daemon=True
+    )
+    listener.start()
+    try:
+        result = session.run()
+        summary = {
+            "metrics": result.metrics,
+            "timing": result.timing,
+            "trip": result.trip,
+            "rows_logged": result.rows_logged,
+            "out": result.out,
+            "stopped_by": result.stopped_by,
+        }
+        error = ""
+    except BaseException as exc:  # the runner tripped, made the rig safe and logged it
+        summary, error = None, f"{type(exc).__name__}: {exc}"
+    finally:
+        rig.close()
+        shared.header[_H_COMMAND] = rig.last_command
+        finished.set()
+    if summary is None:
+        send("failed", error, session.interlocks.event())
+    else:
+        send("done", summary)
+    listener.join(1.0)
+
+
+def _listen(
+    conn: Connection,
+    session: RigSession,
+    shared: SharedTelemetry,
+    finished: threading.Event,
+    send: Callable[..., None],
+) -> None:
+    """The child's command thread: sleeps on the pipe, applies what the panel asks."""
+    from hamlab.loop import interlocks as il
+    from hamlab.panel.reference import RampedReference
+
+    detail_sent = ""
+    while not finished.is_set():
+        try:
+            if not conn.poll(0.05):
+                if session.detail != detail_sent:
+                    detail_sent = session.detail
+                    send("detail", detail_sent)
+                continue
+            msg = conn.recv()
+        except (EOFError, OSError):
+            if not finished.is_set():  # the panel's process is gone: nobody is watching
+                detail = "the panel's process is gone"
+                if session.recorder is not None:
+                    session.recorder.event("panel-gone", session._now_rel(), message=detail)
+                session.trip(il.TRIP_ESTOP, detail=detail)
+                session.clock.stop = True
+            return
+        kind = msg[0]
+        try:
+            if kind == "event" and session.recorder is not None:
+                session.recorder.event(msg[1], msg[2], **msg[3])
+            elif kind == "stop":
+                session.clock.stop = True
+            elif kind == "estop":
+                session.estop()
+            elif kind == "trip":
+                session.trip(int(msg[1]), detail=str(msg[2]))
+                session.clock.stop = True
+            elif kind == "params":
+                session.controller.update(**msg[1])  # takes effect at the next sample
+                _param_event(session, msg[1], msg[2], msg[3])
+            elif kind == "move" and isinstance(session.reference, RampedReference):
+                session.reference.move_to(float(msg[1]), float(msg[2]))
+        except Exception as exc:  # validated by the panel first: this is a bug, not input
+            if session.recorder is not None:
+                session.recorder.event("error", session._now_rel(), message=f"{kind}: {exc}")
+        shared.header[_H_COMMAND] = session.rig.last_command
+
+
+class ProcessSession:
+    """A :class:`RigSession` in a child process (see the module docstring).
+
+    Create it ahead of time (it spawns and warms the child), then :meth:`start` a job.
+    """
+
+    def __init__(self, capacity: int = RING_ROWS) -> None:
+        ctx = mp.get_context("spawn")
+        self._raw = SharedTelemetry.allocate(ctx, capacity)
+        self._shared = SharedTelemetry(self._raw, capacity)
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_child_main, args=(child, self._raw, capacity), name="hamlab-rig-loop", daemon=True
+        )
+        self._proc.start()
+        child.close()
+        self.rows: Any = SharedRows(self._shared)
+        self.result: RigRunResult | None = None
+        self.error = ""
+        self.rate_hz = math.nan
+        self.input_unit = ""
+        self._detail = ""
+        self._trip_final: TripEvent | None = None
+        self._job: SessionJob | None = None
+        self._factory: Callable[[], Rig] | None = None
+        self._send_lock = threading.Lock()
+        self._reader: threading.Thread | None = None
+        self._started = False
+
+    def start(self, job: SessionJob, *, rate_hz: float, input_unit: str) -> None:
+        """Run ``job`` in the child (``rate_hz`` and ``input_unit``: what the caller's
+        validation of the same job found)."""
+        if self._started:
+            raise RuntimeError("a ProcessSession runs one job")
+        self._started = True
+        self._job, self.rate_hz, self.input_unit = job, float(rate_hz), input_unit
+        self._reader = threading.Thread(target=self._read, name="hamlab-loop-results", daemon=True)
+        self._send("job", job)
+        self._reader.start()
+
+    # -- the pipe -----------------------------------------------------------------------
+    def _send(self, *msg: Any) -> None:
+        with self._send_lock, contextlib.suppress(OSError, ValueError):
+            self._conn.send(msg)
+
+    def _read(self) -> None:
+        finished = False
+        try:
+            while True:
+                msg = self._conn.recv()
+                kind = msg[0]
+                if kind == "detail":
+                    self._detail = msg[1]
+                elif kind == "done":
+                    s = msg[1]
+                    self._trip_final = s["trip"]
+                    self.result = RigRunResult(
+                        s["metrics"], s["timing"], s["trip"], s["rows_logged"], s["out"],
+                        s["stopped_by"], self.rows.window(),
+                    )  # fmt: skip
+                    finished = True
+                    break
+                elif kind == "failed":
+                    self.error, self._trip_final = msg[1], msg[2]
+                    finished = True
+                    break
+        except (EOFError, OSError):
+            pass
+        self._proc.join(5.0)
+        if not finished:
+            self._child_died()
+
+    def _child_died(self) -> None:
+        from hamlab.loop import interlocks as il
+
+        code = self._proc.exitcode
+        self.error = (
+            f"the loop's process ended without finishing (exit code {code}); "
+            "the rig was made safe from the panel's process"
+        )
+        reason, _, _ = il.REASONS[il.TRIP_HARDWARE]
+        self._trip_final = TripEvent(
+            t_s=self._t_rel(), code=il.TRIP_HARDWARE, reason=reason, signal="", value=math.nan,
+            limit=math.nan, unit="", command_after=self.last_command, detail=self.error,
+        )  # fmt: skip
+        job = self._job
+        if job is None:
+            return
+        if job.out is not None and (job.out / "events.jsonl").is_file():
+            line = {"event": "error", "t_s": self._t_rel(), "unix_s": time.time(), "message": self.error}
+            with contextlib.suppress(OSError), open(job.out / "events.jsonl", "a", encoding="utf-8") as f:
+                f.write(json.dumps(line) + "\n")
+        with contextlib.suppress(Exception):
+            rig = job.rig_factory()
+            try:
+                rig.configure()  # writes the safe command
+                self._shared.header[_H_COMMAND] = rig.last_command
+            finally:
+                rig.close()
+        self._trip_final = _with_command(self._trip_final, self.last_command)
+
+    def _t_rel(self) -> float:
+        t0 = self.t0
+        return time.monotonic() - t0 if t0 == t0 else 0.0
+
+    # -- the handle ---------------------------------------------------------------------
+    @property
+    def alive(self) -> bool:
+        r = self._reader
+        return r is not None and r.is_alive()
+
+    @property
+    def ready(self) -> bool:
+        return self._proc.is_alive()
+
+    @property
+    def t0(self) -> float:
+        return float(self._shared.header[_H_T0])
+
+    @property
+    def missed_total(self) -> int:
+        return int(self._shared.header[_H_MISSED])
+
+    @property
+    def last_command(self) -> float:
+        return float(self._shared.header[_H_COMMAND])
+
+    @property
+    def tripped(self) -> bool:
+        return self.trip_event() is not None
+
+    def trip_event(self) -> TripEvent | None:
+        if self._trip_final is not None:
+            return self._trip_final
+        try:
+            ev = event_from_state(self._shared.interlocks)
+        except (KeyError, IndexError, ValueError):  # read while the loop latched it
+            return None
+        if ev is not None and self._detail and not ev.detail:
+            ev = _with_detail(ev, self._detail)
+        return ev
+
+    def lateness_recent_s(self, n: int) -> Sequence[float]:
+        rows, end = self.rows, len(self.rows)
+        return [rows[i][1] for i in range(max(rows.first_index, end - n), end)]
+
+    def event(self, kind: str, t_s: float, **data: Any) -> None:
+        self._send("event", kind, t_s, data)
+
+    def trip(self, code: int, detail: str) -> None:
+        self._send("trip", code, detail)
+
+    def stop(self) -> None:
+        self._send("stop")
+
+    def estop(self) -> None:
+        self._send("estop")
+
+    def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None:
+        self._send("params", dict(changes), t_s, event)
+
+    def move_reference(self, angle_rad: float, t_s: float) -> None:
+        self._send("move", angle_rad, t_s)
+
+    def join(self, timeout_s: float | None = None) -> None:
+        r = self._reader
+        if r is not None:
+            r.join(timeout_s)
+        else:
+            self._proc.join(timeout_s)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop any run, wait for the child, terminate it if it will not end."""
+        self.stop()
+        self.join(timeout_s)
+        if not self._started:
+            with contextlib.suppress(OSError):
+                self._conn.close()  # an idle child ends on the closed pipe
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():  # SIGTERM: its handler trips the rig to safe
+            self._proc.terminate()
+            self._proc.join(timeout_s)
+        with contextlib.suppress(OSError):
+            self._conn.close()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
