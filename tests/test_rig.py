@@ -364,3 +364,52 @@ def test_an_estop_before_the_first_sample_is_the_operators_stop() -> None:
         assert rig.last_command == 0.0
     assert res.trip is not None and res.trip.code == il.TRIP_ESTOP
     assert res.stopped_by == "callback" and res.timing["samples"] < 10
+
+
+def test_a_failing_warm_up_leaves_the_rig_safe_and_the_process_as_it_was(tmp_path: Path) -> None:
+    """An exception before the first sample (a law that fails to compile or load) is an
+    exit path too: safe command, the error recorded, the GC and switch interval restored."""
+    import gc
+
+    ctrl = make_controller("pid", RIG, "twin")
+
+    def broken() -> None:
+        raise RuntimeError("the law failed to compile")
+
+    object.__setattr__(ctrl, "warm_up", broken)
+    switch, gc_on = sys.getswitchinterval(), gc.isenabled()
+    rig = SimulatedRig(RIG)
+    with rig, pytest.raises(RuntimeError, match="compile"):
+        RigSession(rig, ctrl, SINE, duration_s=1.0, settings=CALM, out=tmp_path / "run").run()
+    assert rig.last_command == 0.0
+    assert sys.getswitchinterval() == switch and gc.isenabled() == gc_on and not gc.get_freeze_count()
+    events = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "error" and "compile" in e["message"] for e in events)
+
+
+def test_real_time_priority_and_locked_memory_end_with_the_run() -> None:
+    """``--realtime`` raises the loop thread to SCHED_FIFO for the run only: a process that
+    goes on (the panel) must not keep it, or every thread and process it starts (a browser)
+    inherits it and competes with the next run's loop at the same priority."""
+    before = os.sched_getscheduler(0)
+    rig = SimulatedRig(RIG, plant="thesis", rate_hz=500.0)
+    ctrl = make_controller("backstepping", RIG, "thesis")
+    settings = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100, realtime_priority=True)
+    seen: list[int] = []
+    original = ctrl.step_vector
+
+    def spy(*a: object) -> float:
+        if not seen:
+            seen.append(os.sched_getscheduler(0))
+        return original(*a)  # type: ignore[arg-type]
+
+    object.__setattr__(ctrl, "step_vector", spy)
+    with rig:
+        RigSession(rig, ctrl, SINE, duration_s=0.2, settings=settings).run()
+    assert seen  # the law ran
+    if seen[0] != os.SCHED_FIFO:
+        pytest.skip("the OS gave no real-time priority here (not root, no CAP_SYS_NICE)")
+    assert os.sched_getscheduler(0) == before
+    status = Path("/proc/self/status").read_text()
+    locked_kb = next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmLck:"))
+    assert locked_kb == 0

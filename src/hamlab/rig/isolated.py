@@ -50,6 +50,7 @@ import contextlib
 import json
 import math
 import multiprocessing as mp
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -323,6 +324,9 @@ def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
     import hamlab.panel.reference
     import hamlab.rig.simulated  # noqa: F401
 
+    # Ctrl-C reaches the whole process group: the run's own handler (RigSession.run) trips
+    # on it; an idle or finishing child leaves it to the panel, which then closes it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     shared = SharedTelemetry(raw, capacity)
     send_lock = threading.Lock()
 

@@ -562,21 +562,6 @@ class RigSession:
         gc.collect()
         gc.freeze()
         gc.disable()
-        note = _realtime(self.settings.realtime_priority)
-        if self.recorder is not None and note:
-            self.recorder.event("note", 0.0, message=note)
-        # Compile or load every numba part, and take one reading, before the clock starts.
-        self.controller.warm_up()
-        self.estimator.warm_up()
-        self.interlocks.warm_up()
-        self.rig.read()
-        if self.rig.state == "inactive":  # activate last: a board's watchdog starts here
-            self.rig.activate()
-        if self.recorder is not None:
-            self.recorder.event("start", 0.0, rate_hz=self.rate_hz)
-        self.rig.mark_start()
-        watchdog.heartbeat = time.monotonic()
-        watchdog.start()
 
         def on_sample(k: int, t: float) -> bool:
             watchdog.heartbeat = time.monotonic()
@@ -593,7 +578,22 @@ class RigSession:
                 )
             return self.clock.stop
 
+        note, undo_realtime = _realtime(self.settings.realtime_priority)
         try:
+            if self.recorder is not None and note:
+                self.recorder.event("note", 0.0, message=note)
+            # Compile or load every numba part, and take one reading, before the clock starts.
+            self.controller.warm_up()
+            self.estimator.warm_up()
+            self.interlocks.warm_up()
+            self.rig.read()
+            if self.rig.state == "inactive":  # activate last: a board's watchdog starts here
+                self.rig.activate()
+            if self.recorder is not None:
+                self.recorder.event("start", 0.0, rate_hz=self.rate_hz)
+            self.rig.mark_start()
+            watchdog.heartbeat = time.monotonic()
+            watchdog.start()
             outcome = run_loop(
                 self.io,
                 self.controller,
@@ -625,6 +625,7 @@ class RigSession:
         finally:
             watchdog.stop()
             self.rig.safe()
+            undo_realtime()  # the thread and the process as they were (a panel serves on)
             sys.setswitchinterval(switch)
             gc.unfreeze()
             if gc_was_enabled:
@@ -716,14 +717,20 @@ class RigSession:
         }
 
 
-def _realtime(requested: bool) -> str:
-    """Ask for real-time priority and locked memory where the OS allows; say what happened."""
+def _realtime(requested: bool) -> tuple[str, Callable[[], None]]:
+    """Ask for real-time priority (this thread) and locked memory where the OS allows; say
+    what happened, and return how to undo both (a process that goes on after the run, the
+    panel, must not keep a real-time thread's priority or lock all its future memory:
+    threads and processes it starts would inherit the priority, a browser among them)."""
     if not requested:
-        return ""
+        return "", lambda: None
     notes = []
+    undo: list[Callable[[], None]] = []
     try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
         notes.append("SCHED_FIFO priority 50")
+        undo.append(lambda: os.sched_setscheduler(0, policy, param))
     except (AttributeError, PermissionError, OSError) as exc:
         notes.append(f"no real-time priority ({getattr(exc, 'strerror', None) or exc})")
     try:
@@ -732,11 +739,18 @@ def _realtime(requested: bool) -> str:
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.mlockall(3) == 0:  # MCL_CURRENT | MCL_FUTURE
             notes.append("memory locked")
+            undo.append(libc.munlockall)
         else:
             notes.append(f"memory not locked ({os.strerror(ctypes.get_errno())})")
     except (OSError, AttributeError) as exc:
         notes.append(f"memory not locked ({exc})")
-    return "; ".join(notes)
+
+    def restore() -> None:
+        for fn in undo:
+            with contextlib.suppress(OSError, AttributeError):
+                fn()
+
+    return "; ".join(notes), restore
 
 
 def preflight(rig: Rig, *, pulse_v: float = 2.0, pulse_s: float = 0.15) -> list[tuple[str, bool, str]]:
