@@ -7,14 +7,16 @@ loop's compute time p99 (ms: estimate, interlocks, law). The baseline, in the sa
 is the bare clock: the same absolute-deadline loop doing nothing, whose lateness is what
 the OS and the spin give; the ratio says what the loop's own work adds.
 
-Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--realtime] [--panel]``
-(``--realtime`` adds runs with SCHED_FIFO and locked memory, as ``hamlab rig run --realtime``;
-``--panel`` measures the panel's run with Debian's chromium showing the page and streaming,
-against the same run through the panel with no browser: ``panel_lateness_p99_ms``,
-``runner_alone_lateness_p99_ms`` and their ratio, target <= 1.5. Both run as ``hamlab
-panel`` does by default: the loop in its own process with real-time priority where the OS
-allows. ``panel_no_realtime_*`` and ``panel_thread_*`` are the browser run without the
-priority (``--no-realtime``) and with the loop in a thread (``--loop thread``)).
+Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--panel] [--repeats N]``.
+The headline runs ask for SCHED_FIFO and locked memory, as ``hamlab rig run`` does by
+default; ``*_no_realtime`` are the same without (``--no-realtime``). ``--panel`` measures
+the panel's run with Debian's chromium showing the page and streaming, against the same
+run through the panel with no browser: ``panel_lateness_p99_ms``,
+``runner_alone_lateness_p99_ms`` and their ratio, target <= 1.5 (medians of interleaved
+repeats). Both run as ``hamlab panel`` does by default: the loop in its own process with
+real-time priority where the OS allows. ``panel_no_realtime_*`` and ``panel_thread_*``
+are the browser run without the priority (``--no-realtime``) and with the loop in a
+thread (``--loop thread``).
 Targets on a 2-core machine: p99 lateness <= 0.3 ms, no missed deadline at 500 Hz.
 """
 
@@ -123,37 +125,49 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
-    ap.add_argument("--realtime", action="store_true", help="also run with SCHED_FIFO and locked memory")
     ap.add_argument("--panel", action="store_true", help="also the panel's run with chromium streaming")
+    ap.add_argument("--repeats", type=int, default=3, help="panel runs of each kind (median reported)")
     args = ap.parse_args()
     out: dict[str, Any] = {}
+    # As ``hamlab rig run`` runs by default: real-time priority where the OS allows (root, or
+    # CAP_SYS_NICE); then without it (``--no-realtime``), and the bare clock.
     for rate in (1000.0, 500.0):
-        key = f"{rate:g}hz"
+        out[f"{rate:g}hz"] = rig_run(rate, args.duration, realtime=True)
+    for rate in (1000.0, 500.0):
         base = bare_clock(rate, min(args.duration, 3.0))
         run = rig_run(rate, args.duration)
         run["bare_clock_lateness_p99_ms"] = base["lateness_p99_ms"]
-        run["lateness_p99_over_bare_clock"] = (
-            run["lateness_p99_ms"] / base["lateness_p99_ms"] if base["lateness_p99_ms"] > 0 else None
-        )
-        out[key] = run
-    if args.realtime:  # SCHED_FIFO where the OS allows (root, or CAP_SYS_NICE): the sleep's wake-ups
-        for rate in (1000.0, 500.0):
-            out[f"{rate:g}hz_realtime"] = rig_run(rate, args.duration, realtime=True)
+        run["bare_clock_missed_deadlines"] = base["missed_deadlines"]
+        out[f"{rate:g}hz_no_realtime"] = run
     if args.panel:
         # As ``hamlab panel`` runs by default: the loop in its own process, real-time priority
         # where the OS allows; the same run through the panel with no browser is the baseline.
-        alone = panel_run(1000.0, args.duration, browser=False, realtime=True)
-        shown = panel_run(1000.0, args.duration, browser=True, realtime=True)
-        out["runner_alone_lateness_p99_ms"] = alone["lateness_p99_ms"]
-        out["runner_alone_missed_deadlines"] = alone["missed_deadlines"]
-        out["panel_lateness_p99_ms"] = shown["lateness_p99_ms"]
-        out["panel_over_runner_alone"] = shown["lateness_p99_ms"] / alone["lateness_p99_ms"]
-        out["panel_missed_deadlines"] = shown["missed_deadlines"]
+        # Interleaved repeats, medians: at microseconds one run's p99 is noise.
+        runs: dict[str, list[dict[str, Any]]] = {"alone": [], "shown": [], "no_rt": [], "thread": []}
+        kinds: dict[str, dict[str, Any]] = {
+            "alone": {"browser": False, "realtime": True},
+            "shown": {"browser": True, "realtime": True},
+            "no_rt": {"browser": True},
+            "thread": {"browser": True, "loop": "thread", "realtime": True},
+        }
+        for _ in range(max(1, args.repeats)):
+            for kind, kw in kinds.items():
+                runs[kind].append(panel_run(1000.0, args.duration, **kw))
+
+        def med(kind: str, key: str) -> float:
+            return float(np.median([r[key] for r in runs[kind]]))
+
+        out["runner_alone_lateness_p99_ms"] = med("alone", "lateness_p99_ms")
+        out["runner_alone_missed_deadlines"] = med("alone", "missed_deadlines")
+        out["panel_lateness_p99_ms"] = med("shown", "lateness_p99_ms")
+        out["panel_over_runner_alone"] = out["panel_lateness_p99_ms"] / out["runner_alone_lateness_p99_ms"]
+        out["panel_missed_deadlines"] = med("shown", "missed_deadlines")
+        out["panel_lateness_p99_ms_each"] = [r["lateness_p99_ms"] for r in runs["shown"]]
+        out["runner_alone_lateness_p99_ms_each"] = [r["lateness_p99_ms"] for r in runs["alone"]]
         # What each of the two choices buys: no real-time priority, and the loop in a thread.
-        for key, kw in (("panel_no_realtime", {}), ("panel_thread", {"loop": "thread", "realtime": True})):
-            r = panel_run(1000.0, args.duration, browser=True, **kw)  # type: ignore[arg-type]
-            out[f"{key}_lateness_p99_ms"] = r["lateness_p99_ms"]
-            out[f"{key}_missed_deadlines"] = r["missed_deadlines"]
+        for key, kind in (("panel_no_realtime", "no_rt"), ("panel_thread", "thread")):
+            out[f"{key}_lateness_p99_ms"] = med(kind, "lateness_p99_ms")
+            out[f"{key}_missed_deadlines"] = med(kind, "missed_deadlines")
     # The issue's keys, for the 1 kHz run.
     out.update({k: out["1000hz"][k] for k in ("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms",
                                                "missed_deadlines", "compute_p99_ms")})  # fmt: skip

@@ -224,7 +224,13 @@ def _make_rig(
     help="Inject a fault on the sim backend (repeatable): sensor-dropout, stuck-sensor, "
     "sensor-spike, actuator-stall, leak, overpressure, loop-stall, disconnect.",
 )
-@click.option("--realtime", is_flag=True, help="Ask for real-time priority and locked memory.")
+@click.option(
+    "--realtime/--no-realtime",
+    default=True,
+    show_default=True,
+    help="Ask for real-time priority (SCHED_FIFO) and locked memory for the loop where the OS "
+    "allows (root or CAP_SYS_NICE); the run's events say what it got.",
+)
 @_WATCHDOG
 @_MAX_MISSED
 @click.option(

@@ -1,11 +1,12 @@
 """The panel's state, free of any web library: runs, who controls, telemetry, past runs.
 
-:class:`Panel` owns at most one :class:`~hamlab.rig.runner.RigSession` at a time, run in
-its own thread. The server only *reads* the session (``session.rows``, the clock's
-lateness list: slices of lists the loop appends to, the lock-free hand-off) and calls
-what the runner offers other threads (``estop()``, ``trip()``, ``clock.stop``,
-``controller.update()``, a live reference's setpoint). The lock here guards the panel's
-own bookkeeping and is never taken by the loop.
+:class:`Panel` owns at most one session at a time, through a handle
+(:mod:`hamlab.rig.isolated`): its loop runs in its own process (``loop="process"``, what
+``hamlab panel`` uses) or in a thread of this one (``loop="thread"``). The server only
+*reads* the session (its rows, timing and trip state: shared memory, or slices of lists
+the loop appends to; the lock-free hand-off) and asks it for what the runner offers other
+threads (stop, e-stop, trip, a parameter change, a setpoint move). The lock here guards
+the panel's own bookkeeping and is never taken by the loop.
 
 Control policy: any number of clients watch; one controls. A client is a random id the
 page (or a script) sends with each call. The first to claim control (explicitly, or by
