@@ -389,3 +389,49 @@ def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
             proc.wait(10)
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+def test_the_panels_rig_factory_keeps_the_commands_set_fields() -> None:
+    """``hamlab panel --set ...``: every run's rig (each made by the loop's process, outside
+    the command) has the command's ``--set`` fields, not only the first."""
+    import pickle
+
+    from hamlab.cli.rig import RigFactory
+
+    factory = RigFactory("sim", "", "thesis", "twin", 200.0, ({"joint": {"load_mass_kg": 0.9}}, ["x"]))
+    rig = pickle.loads(pickle.dumps(factory))()
+    assert rig.params.joint.load_mass_kg == 0.9 and rig.plant_kind == "twin" and rig.rate_hz == 200.0
+
+
+def test_ctrl_c_on_the_panel_trips_its_loop_and_exits_cleanly(tmp_path: Path) -> None:
+    """Ctrl-C in the terminal reaches the panel and its loop's process (one process group):
+    the loop trips on SIGINT as a ``rig run`` does, the panel closes, no traceback."""
+    out = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "hamlab", "panel", "--port", "0", "--rate", "200", "--out", str(out),
+           "--plant", "twin", "--watchdog", "500", "--max-missed", "100"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        while line and " at http" not in line:
+            line = proc.stdout.readline()
+        assert " at http" in line, line
+        c = Client(line.split(" at ", 1)[1].strip(), "script")
+        assert c.call("POST", "/api/start", {"reference": {"kind": "manual", "angle_deg": 5.0}})[0] == 200
+        _wait(lambda: c.state()["timing"]["samples"] > 200, 30.0, "the first samples")
+        run_dir = Path(c.state()["run_dir"])
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        rest = proc.communicate(timeout=30)[0]
+        assert proc.returncode == 0, rest
+        assert "Traceback" not in rest, rest
+        stop = json.loads((run_dir / "stop.json").read_text())
+        assert stop["reason"] == "signal" and stop["trip"]["detail"] == "SIGINT"
+        assert stop["trip"]["command_after"] == 0.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()
