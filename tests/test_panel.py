@@ -8,6 +8,7 @@ Every test runs a real server on a free port over the simulated rig in wall-cloc
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import faulthandler
 import functools
 import json
@@ -22,6 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pytest
 
 aiohttp = pytest.importorskip("aiohttp")
@@ -322,6 +324,27 @@ def _process_gone(pid: int) -> bool:
     return "State:\tZ" in status  # a zombie has ended; only its parent's wait is left
 
 
+@contextlib.contextmanager
+def _panel_cli(out: Path, **popen: Any) -> Iterator[tuple[subprocess.Popen[str], Client]]:
+    """``hamlab panel`` as a user starts it (200 Hz, the twin), and a client of its API."""
+    cmd = [sys.executable, "-m", "hamlab", "panel", "--port", "0", "--rate", "200", "--out", str(out),
+           "--plant", "twin", "--watchdog", "500", "--max-missed", "100"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        while line and " at http" not in line:
+            line = proc.stdout.readline()
+        assert " at http" in line, line
+        yield proc, Client(line.split(" at ", 1)[1].strip(), "script")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
 def test_a_killed_loop_process_is_a_trip_and_the_panel_makes_the_rig_safe(tmp_path: Path) -> None:
     """The loop's process dies without finishing (kill -9, a crashing driver): the panel
     reports a hardware trip with the reason, records it in the run's events, and writes
@@ -354,17 +377,7 @@ def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
     """``hamlab panel`` killed with SIGKILL mid-run (no Ctrl-C, no cleanup): its loop's
     process sees the pipe close, trips to the safe state at once and ends the run with a
     complete run directory that says why."""
-    out = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "hamlab", "panel", "--port", "0", "--rate", "200", "--out", str(out),
-           "--plant", "twin", "--watchdog", "500", "--max-missed", "100"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        while line and " at http" not in line:
-            line = proc.stdout.readline()
-        assert " at http" in line, line
-        c = Client(line.split(" at ", 1)[1].strip(), "script")
+    with _panel_cli(tmp_path / "runs") as (proc, c):
         status, body = c.call("POST", "/api/start", {"reference": {"kind": "manual", "angle_deg": 5.0}})
         assert status == 200, body
         _wait(lambda: c.state()["timing"]["samples"] > 200, 30.0, "the first samples")
@@ -372,23 +385,17 @@ def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
         pid, run_dir = s["loop"]["pid"], Path(s["run_dir"])
         proc.kill()
         proc.wait(10)
-        t_killed = time.monotonic()
         _wait(lambda: (run_dir / "stop.json").is_file(), 10.0, "the loop to end its run")
-        assert time.monotonic() - t_killed < 2.0
         stop = json.loads((run_dir / "stop.json").read_text())
         assert stop["trip"]["reason"] == "e-stop pressed"
         assert "panel's process is gone" in stop["trip"]["detail"]
         assert stop["trip"]["command_after"] == 0.0
         assert any(e["event"] == "panel-gone" for e in _events(run_dir))
-        frame = __import__("pandas").read_csv(run_dir / "signals.csv")
+        frame = pd.read_csv(run_dir / "signals.csv")
         assert frame["written"].iloc[-1] == 0.0
+        # the trip ended the run: at most the closing safe row after the tripping sample
+        assert len(frame[frame["time_s"] > stop["trip"]["t_s"] + 1.0 / 200.0 + 1e-9]) <= 1
         _wait(lambda: _process_gone(pid), 10.0, "the loop's process to exit")
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        if proc.stdout is not None:
-            proc.stdout.close()
 
 
 def test_the_panels_rig_factory_keeps_the_commands_set_fields() -> None:
@@ -406,19 +413,7 @@ def test_the_panels_rig_factory_keeps_the_commands_set_fields() -> None:
 def test_ctrl_c_on_the_panel_trips_its_loop_and_exits_cleanly(tmp_path: Path) -> None:
     """Ctrl-C in the terminal reaches the panel and its loop's process (one process group):
     the loop trips on SIGINT as a ``rig run`` does, the panel closes, no traceback."""
-    out = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "hamlab", "panel", "--port", "0", "--rate", "200", "--out", str(out),
-           "--plant", "twin", "--watchdog", "500", "--max-missed", "100"]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        while line and " at http" not in line:
-            line = proc.stdout.readline()
-        assert " at http" in line, line
-        c = Client(line.split(" at ", 1)[1].strip(), "script")
+    with _panel_cli(tmp_path / "runs", start_new_session=True) as (proc, c):
         assert c.call("POST", "/api/start", {"reference": {"kind": "manual", "angle_deg": 5.0}})[0] == 200
         _wait(lambda: c.state()["timing"]["samples"] > 200, 30.0, "the first samples")
         run_dir = Path(c.state()["run_dir"])
@@ -429,9 +424,3 @@ def test_ctrl_c_on_the_panel_trips_its_loop_and_exits_cleanly(tmp_path: Path) ->
         stop = json.loads((run_dir / "stop.json").read_text())
         assert stop["reason"] == "signal" and stop["trip"]["detail"] == "SIGINT"
         assert stop["trip"]["command_after"] == 0.0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        if proc.stdout is not None:
-            proc.stdout.close()

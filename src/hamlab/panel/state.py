@@ -38,7 +38,7 @@ from hamlab.loop import interlocks as il
 from hamlab.panel.reference import RampedReference
 from hamlab.rig.base import Rig
 from hamlab.rig.isolated import ProcessSession, SessionHandle, SessionJob, ThreadSession
-from hamlab.rig.runner import RigRunResult, RigSession, RunnerSettings
+from hamlab.rig.runner import RigRunResult, RunnerSettings
 from hamlab.sim.references import Reference, Sine, Step
 
 #: Points per second of telemetry sent to browsers (decimated from the loop's rate).
@@ -341,17 +341,14 @@ class Panel:
         if self._rig is not None:  # the rig made for the panel's own use is the first run's
             rig, self._rig = self._rig, None
             job = dataclasses.replace(job, rig_factory=lambda: rig)
-        return ThreadSession(job, self.controller, job.reference)
+        return ThreadSession(job, self.controller)
 
     def _start_process(self, job: SessionJob) -> ProcessSession:
         # Validate the job here, on the rig the panel holds (never configured): a bad job is
         # refused in one line now, not from the child a second later.
         assert self._rig is not None
         self.controller.reset()
-        check = RigSession(
-            self._rig, self.controller, job.reference, duration_s=job.duration_s,
-            rate_hz=job.rate_hz, settings=job.settings,
-        )  # fmt: skip
+        check = job.session(self._rig, self.controller, record=False)
         worker = self._next if self._next is not None and self._next.ready else ProcessSession()
         self._next = None
         worker.start(job, rate_hz=check.rate_hz, input_unit=self._rig.input_unit)

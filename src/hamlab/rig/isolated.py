@@ -47,6 +47,7 @@ operator is still choosing a reference.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import multiprocessing as mp
@@ -171,6 +172,19 @@ class SessionJob:
     start_document: dict[str, Any] = field(default_factory=dict)
     settings: RunnerSettings | None = None
 
+    def session(self, rig: Rig, controller: Controller, *, record: bool = True) -> RigSession:
+        """The job's session on ``rig`` (``record=False``: no run directory, to validate)."""
+        return RigSession(
+            rig,
+            controller,
+            self.reference,
+            duration_s=self.duration_s,
+            rate_hz=self.rate_hz,
+            out=self.out if record else None,
+            start_document=self.start_document,
+            settings=self.settings,
+        )
+
 
 class SessionHandle(Protocol):
     """What the panel uses of a running session, in a thread or in a process."""
@@ -204,25 +218,17 @@ class SessionHandle(Protocol):
 
 # -- in a thread of this process ----------------------------------------------------------
 class ThreadSession:
-    """A :class:`RigSession` in a thread of this process; the controller and reference are
-    the caller's own objects (a parameter change made on them is the session's)."""
+    """A :class:`RigSession` in a thread of this process; the controller and the job's
+    reference are the caller's own objects (a parameter change made on them is the
+    session's)."""
 
-    def __init__(self, job: SessionJob, controller: Controller, reference: Reference) -> None:
+    def __init__(self, job: SessionJob, controller: Controller) -> None:
         rig = job.rig_factory()
         self.rig = rig
         controller.reset()
         rig.configure()
         try:
-            self.session = RigSession(
-                rig,
-                controller,
-                reference,
-                duration_s=job.duration_s,
-                rate_hz=job.rate_hz,
-                out=job.out,
-                start_document=job.start_document,
-                settings=job.settings,
-            )
+            self.session = job.session(rig, controller)
         except BaseException:
             rig.close()
             raise
@@ -305,15 +311,7 @@ def _param_event(session: RigSession, changes: dict[str, Any], t_s: float, event
 
 
 def _with_detail(ev: TripEvent, detail: str) -> TripEvent:
-    import dataclasses
-
     return dataclasses.replace(ev, detail=detail)
-
-
-def _with_command(ev: TripEvent, command: float) -> TripEvent:
-    import dataclasses
-
-    return dataclasses.replace(ev, command_after=command)
 
 
 # -- in a child process -------------------------------------------------------------------
@@ -321,7 +319,6 @@ def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
     """The child: import everything, say ready, take one job, run it, report, exit."""
     # warm imports while the operator chooses (the loop's first sample must not wait)
     import hamlab.control.registry
-    import hamlab.panel.reference
     import hamlab.rig.simulated  # noqa: F401
 
     # Ctrl-C reaches the whole process group: the run's own handler (RigSession.run) trips
@@ -351,16 +348,7 @@ def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
         if job.controller_changes:
             ctrl.update(**job.controller_changes)
         rig.configure()
-        session = RigSession(
-            rig,
-            ctrl,
-            job.reference,
-            duration_s=job.duration_s,
-            rate_hz=job.rate_hz,
-            out=job.out,
-            start_document=job.start_document,
-            settings=job.settings,
-        )
+        session = job.session(rig, ctrl)
         state = session.interlocks.state
         if state.size > _INTERLOCK_SLOTS:
             raise ValueError(f"the interlocks' state has {state.size} slots; the block {_INTERLOCK_SLOTS}")
@@ -411,7 +399,6 @@ def _listen(
 ) -> None:
     """The child's command thread: sleeps on the pipe, applies what the panel asks."""
     from hamlab.loop import interlocks as il
-    from hamlab.panel.reference import RampedReference
 
     detail_sent = ""
     while not finished.is_set():
@@ -444,7 +431,7 @@ def _listen(
             elif kind == "params":
                 session.controller.update(**msg[1])  # takes effect at the next sample
                 _param_event(session, msg[1], msg[2], msg[3])
-            elif kind == "move" and isinstance(session.reference, RampedReference):
+            elif kind == "move" and hasattr(session.reference, "move_to"):  # the panel's ramp
                 session.reference.move_to(float(msg[1]), float(msg[2]))
         except Exception as exc:  # validated by the panel first: this is a bug, not input
             if session.recorder is not None:
@@ -532,16 +519,19 @@ class ProcessSession:
             f"the loop's process ended without finishing (exit code {code}); "
             "the rig was made safe from the panel's process"
         )
+        t_s = self._t_rel()
+        job = self._job
+        if job is not None:
+            self._record_and_make_safe(job, t_s)
         reason, _, _ = il.REASONS[il.TRIP_HARDWARE]
         self._trip_final = TripEvent(
-            t_s=self._t_rel(), code=il.TRIP_HARDWARE, reason=reason, signal="", value=math.nan,
+            t_s=t_s, code=il.TRIP_HARDWARE, reason=reason, signal="", value=math.nan,
             limit=math.nan, unit="", command_after=self.last_command, detail=self.error,
         )  # fmt: skip
-        job = self._job
-        if job is None:
-            return
+
+    def _record_and_make_safe(self, job: SessionJob, t_s: float) -> None:
         if job.out is not None and (job.out / "events.jsonl").is_file():
-            line = {"event": "error", "t_s": self._t_rel(), "unix_s": time.time(), "message": self.error}
+            line = {"event": "error", "t_s": t_s, "unix_s": time.time(), "message": self.error}
             with contextlib.suppress(OSError), open(job.out / "events.jsonl", "a", encoding="utf-8") as f:
                 f.write(json.dumps(line) + "\n")
         with contextlib.suppress(Exception):
@@ -551,7 +541,6 @@ class ProcessSession:
                 self._shared.header[_H_COMMAND] = rig.last_command
             finally:
                 rig.close()
-        self._trip_final = _with_command(self._trip_final, self.last_command)
 
     def _t_rel(self) -> float:
         t0 = self.t0
