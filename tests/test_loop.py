@@ -36,6 +36,7 @@ from hamlab.loop.runner import run_loop
 from hamlab.muscle import geometry, passive, static
 from hamlab.params import RigParams
 from hamlab.plant import ThesisPlant, TwinPlant
+from hamlab.plant import safe_stop as il_ss
 from hamlab.plant import twin_dynamics as tm
 from hamlab.sim import LimitWarning, LiveReference, Sine, Step, fastpath, simulate, simulate_batch
 from hamlab.sim.sim_io import SimulatedIO
@@ -307,17 +308,21 @@ def test_interlocks_trip_latch_the_safe_state_and_are_the_same_in_both_loops() -
     assert fast.trip.t_s == slow.trip.t_s and fast.trip.value > 2.0e6
     k = int(np.argmax(fast.tripped))
     assert fast.time_s[k] == pytest.approx(fast.trip.t_s)
-    assert np.all(fast.input_applied[k:] == 0.0)  # the safe state: 0 V, the worm gear holds
     assert np.all(fast.input_applied[:k] == 12.0)
-    # The motor coasts down over its time constant, then the worm gear holds the rod. (The
-    # swinging arm still works the line afterwards: a 2.0 MPa trip at full speed is late.)
-    rod_speed = fast.extra["rod_speed_m_per_s"]
-    tau = RIG.twin.actuator.motor_time_constant_s
-    assert rod_speed[k] > 0.05 and np.all(
-        np.abs(rod_speed[k + int(10 * tau / 0.001) :]) < 1e-3 * rod_speed[k]
-    )
+    # The twin's safe stop (hamlab.plant.safe_stop): the biceps line is above the relief
+    # pressure, so the rod retracts at once to relieve it, and the line comes back under
+    # its rating within 10 ms and stays there; the arm stays inside its range; once past
+    # the controlled phase, 0 V (the worm gear holds).
+    np.testing.assert_array_equal(fast.input_applied, slow.input_applied)
+    assert fast.input_applied[k] == -12.0
+    pb = fast.extra["biceps_pressure_pa"]
+    back = k + int(np.argmax(pb[k:] < RIG.safety.max_line_pressure_pa))
+    assert fast.time_s[back] - fast.time_s[k] < 0.01
+    assert np.all(pb[back:] < RIG.safety.max_line_pressure_pa)
+    assert np.all(np.abs(fast.theta_rad[k:]) < RIG.safety.angle_max_rad)
+    assert np.all(fast.input_applied[-100:] == 0.0)
     assert "interlock tripped" in " ".join(fast.limits["tripped"])
-    # The thesis plant past +45° trips on the angle; the safe state holds the last U.
+    # The thesis plant past +45° trips on the angle; its stop holds the arm at its last trusted angle.
     with pytest.warns(LimitWarning, match="joint angle above its limit"):
         res = simulate(ThesisPlant(RIG), OpenLoop(-400.0, 0.001), Step(0.0), duration_s=2.0, interlocks=True)
     assert res.trip is not None and res.trip.code == TRIP_ANGLE_HIGH
@@ -336,7 +341,7 @@ def test_a_nan_reading_trips_at_once_and_the_controller_is_not_called() -> None:
     ctrl = Backstepping.from_params(RIG)
     io = Broken(plant, plant.initial_state(0.0), sensor=RIG.sensor)
     ilk = Interlocks.for_run(
-        RIG.safety, input_limits=plant.input_limits, requires=ctrl.requires, plant_kind="thesis"
+        RIG.safety, input_limits=plant.input_limits, requires=ctrl.requires, plant_kind="thesis", plant=plant
     )
     written: list[float] = []
 
@@ -348,7 +353,12 @@ def test_a_nan_reading_trips_at_once_and_the_controller_is_not_called() -> None:
                    stop_on_trip=True)  # fmt: skip
     assert out.trip is not None and out.trip.code == TRIP_NONFINITE_ANGLE
     assert out.trip.t_s == pytest.approx(0.011) and out.stopped_by == "trip"
-    assert written[-1] == written[-2]  # hold-last: the thesis plant's safe state
+    # The thesis plant's safe stop: the U that holds the arm at the last angle that passed
+    # the checks (the sample before the NaN), never a command computed from the NaN.
+    trusted = float(ilk.state[il_ss.I_TRUST_TH])
+    assert math.isfinite(trusted) and written[-1] == pytest.approx(
+        plant.equilibrium_input_n(trusted), rel=1e-12
+    )
 
 
 def test_a_live_reference_runs_in_the_plain_loop() -> None:

@@ -110,8 +110,14 @@ def test_detection_is_within_one_period_of_the_fault_becoming_detectable(tmp_pat
         with rig:
             res = _session(rig, 3.0).run()
         assert res.trip is not None and 1.0 - 0.01 <= res.trip.t_s <= 1.0 + 2 * 0.002 + 0.01
-        written = res.frame()["written"].to_numpy()
-        assert written[-1] == 0.0 and np.count_nonzero(res.frame()["tripped"]) == 1
+        frame = res.frame()
+        written = frame["written"].to_numpy()
+        tripped = frame["tripped"].to_numpy() != 0
+        # The safe stop's controlled phase follows the trip, then the run ends at 0 V.
+        first = int(np.argmax(tripped))
+        assert written[-1] == 0.0 and tripped[first:].all()
+        stop_s = frame["time_s"].iloc[-2] - frame["time_s"].iloc[first]
+        assert 0.5 - 0.01 <= stop_s <= 0.5 + 0.05
 
 
 def test_the_safe_state_on_every_exit_path() -> None:
@@ -128,7 +134,9 @@ def test_the_safe_state_on_every_exit_path() -> None:
         raise KeyboardInterrupt
     assert rig.last_command == 0.0
     rig.close()  # twice: harmless
-    # A controller that raises in mid-run: the runner writes safe and re-raises.
+    # A controller that raises in mid-run: a trip with the exception as its detail, the
+    # plant's safe stop, and the run ends at the safe command (the exception does not leave
+    # the rig in whatever state its last command put it).
     ctrl = make_controller("pid", RIG, "twin")
     rig = SimulatedRig(RIG)
     calls = {"n": 0}
@@ -141,9 +149,12 @@ def test_the_safe_state_on_every_exit_path() -> None:
         return original(*a)  # type: ignore[arg-type]
 
     object.__setattr__(ctrl, "step_vector", flaky)
-    with rig, pytest.raises(ZeroDivisionError):
-        RigSession(rig, ctrl, SINE, duration_s=2.0, settings=CALM).run()
-    assert rig.last_command == 0.0
+    with rig:
+        res = RigSession(rig, ctrl, SINE, duration_s=2.0, settings=CALM).run()
+        assert rig.last_command == 0.0
+    assert res.trip is not None and res.trip.code == il.TRIP_CONTROLLER
+    assert "ZeroDivisionError: a bug in a user's law" in res.trip.detail
+    assert res.stopped_by == "trip"
 
 
 def test_estop_from_another_thread_ends_the_run_safely() -> None:

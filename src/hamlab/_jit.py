@@ -8,7 +8,9 @@ loop. No fast-math: the loop relies on IEEE inf/nan to detect divergence.
 of each function only, so a loop compiled with an old version of a function it calls
 from another file would be reused; hamlab therefore caches in a directory named after a
 fingerprint of all its sources (under ``NUMBA_CACHE_DIR`` if set, else the user's cache
-directory), and any change to any source compiles afresh.
+directory), and any change to any source compiles afresh. The fingerprint is of the
+sources' content, not their modification times, so a fresh clone (CI) or a reinstall of
+the same code finds the cache it left.
 """
 
 from __future__ import annotations
@@ -22,13 +24,20 @@ from typing import Any, TypeVar, cast
 import numba
 from numba import njit
 
+_PACKAGE_ROOT = Path(__file__).resolve().parent
 
-def _source_fingerprint() -> str:
-    root = Path(__file__).resolve().parent
+
+def _source_fingerprint(root: Path = _PACKAGE_ROOT) -> str:
+    """A digest of numba's version and every ``*.py`` under ``root``: each file's path
+    relative to ``root`` and the sha256 of its bytes, in sorted path order.
+
+    The same sources give the same fingerprint wherever and whenever they were written;
+    it reads the package's sources once, at import (a few milliseconds).
+    """
     h = hashlib.sha256(numba.__version__.encode())
-    for f in sorted(root.rglob("*.py")):
-        st = f.stat()
-        h.update(f"{f.relative_to(root)}:{st.st_size}:{st.st_mtime_ns}".encode())
+    files = sorted((f.relative_to(root).as_posix(), f) for f in root.rglob("*.py"))
+    for rel, f in files:
+        h.update(rel.encode() + b"\0" + hashlib.sha256(f.read_bytes()).digest())
     return h.hexdigest()[:16]
 
 

@@ -204,18 +204,25 @@ def rerun(directory: Path, as_json: bool) -> None:
 
     Exits 1 (after printing the new result) when any metric differs from metrics.json. A
     rig run (``hamlab rig run``) is simulated on the model the rig is, and the two are
-    compared side by side.
+    compared side by side; one without a stop document (crashed or killed) is repeated as
+    far as it got, with a warning.
     """
-    from hamlab.experiments.rig_runs import is_rig_run, rerun_rig
+    from hamlab.experiments.rig_runs import CRASHED, is_rig_run, rerun_rig, run_status
     from hamlab.experiments.runs import check_rerun
 
     if is_rig_run(directory):  # a rig run: simulate it on its model, side by side
+        if run_status(directory) == CRASHED:
+            notes().warn(
+                f"{short(str(directory))}: the recorded run has no stop document (crashed or killed); "
+                "repeating it as far as it got"
+            )
         cmp = rerun_rig(directory)
         if as_json:
-            click.echo(_dump(cmp))
+            click.echo(_dump({**cmp, "warnings": notes().items}))
             return
+        ended = "" if cmp["completed"] else f" [{cmp['status']}]"
         click.echo(
-            f"{cmp['run']}: rig max {_deg(cmp['rig_max_error_deg'])}, simulated max "
+            f"{cmp['run']}{ended}: rig max {_deg(cmp['rig_max_error_deg'])}, simulated max "
             f"{_deg(cmp['sim_max_error_deg'])}; angle difference RMS {cmp['angle_difference_rms_deg']:.3f}°, "
             f"max {cmp['angle_difference_max_deg']:.3f}°"
         )
@@ -284,12 +291,13 @@ def compare(
         if as_json:
             click.echo(_dump(result))
             return
-        click.echo("| run | kind | controller | plant/backend | max error | RMS error | trip |")
-        click.echo("|---|---|---|---|---|---|---|")
+        click.echo("| run | kind | controller | plant/backend | max error | RMS error | trip | ended |")
+        click.echo("|---|---|---|---|---|---|---|---|")
         for r in table_data:
             click.echo(
                 f"| {Path(r['run']).name} | {r['kind']} | {r['controller']} | {r['plant']} | "
-                f"{_deg(r['max_error_deg'])} | {_deg(r['rms_error_deg'])} | {r['trip'] or ''} |"
+                f"{_deg(r['max_error_deg'])} | {_deg(r['rms_error_deg'])} | {r['trip'] or ''} | "
+                f"{r['status']} |"
             )
         if png is not None:
             click.echo(f"wrote {png}")

@@ -5,7 +5,9 @@
 simulates its protocol and controller on the twin (or the thesis model, whichever the
 rig was) in virtual time at the rig's rate, and reports the differences: the maximum
 and RMS tracking errors of both, and the RMS and maximum of the angle difference at the
-rig's sample times. A crashed rig run (no ``stop.json``) is compared as far as it got.
+rig's sample times. A crashed rig run (no ``stop.json``: killed, or the host died) is
+compared as far as it got, and says so: ``"completed": false`` and the status
+``"crashed (no stop document)"`` (:data:`CRASHED`) in every row and comparison.
 """
 
 from __future__ import annotations
@@ -22,6 +24,28 @@ from pydantic import ValidationError
 
 from hamlab.errors import ConfigError, DataError
 from hamlab.params.base import config_error, short
+
+#: The status of a rig run without a stop document, in ``rerun``'s and ``compare``'s rows.
+CRASHED = "crashed (no stop document)"
+COMPLETED = "completed"
+
+
+def stop_document(directory: str | Path) -> dict[str, Any] | None:
+    """The rig run's stop document (``stop.json``), or None if it has none it can read.
+
+    The recorder writes it last, atomically and with ``"completed": true``
+    (:mod:`hamlab.rig.recorder`), so a run without one was killed or crashed.
+    """
+    try:
+        stop = json.loads((Path(directory) / "stop.json").read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    return stop if isinstance(stop, dict) and stop.get("completed") is True else None
+
+
+def run_status(directory: str | Path) -> str:
+    """:data:`COMPLETED` for a rig run with a stop document, else :data:`CRASHED`."""
+    return COMPLETED if stop_document(directory) is not None else CRASHED
 
 
 def is_rig_run(directory: str | Path) -> bool:
@@ -99,10 +123,11 @@ def rerun_rig(directory: str | Path) -> dict[str, Any]:
     diff = th_rig[inside] - th_sim
     window = t_rig >= transient
     err_rig = (ref_rig - th_rig)[window & np.isfinite(th_rig)]
-    stop = d / "stop.json"
+    status = run_status(d)
     return {
         "run": str(d),
-        "completed": stop.is_file(),
+        "completed": status == COMPLETED,
+        "status": status,
         "plant": plant_kind,
         "controller": ctrl.name,
         "rate_hz": rate,
@@ -143,7 +168,8 @@ def _read_run(d: Path) -> tuple[dict[str, Any], Any, dict[str, Any]]:
 def compare_runs(directories: list[Path], *, png: Path | None = None) -> list[dict[str, Any]]:
     """Recorded runs side by side, rig runs and simulated runs alike: one row each (kind,
     controller, plant or backend, rate, max and RMS error of the *measured* angle after
-    the first 5 s or half the run, trip), and an overlaid plot of angle and error."""
+    the first 5 s or half the run, trip, and ``completed``/``status``: a rig run without a
+    stop document is :data:`CRASHED`), and an overlaid plot of angle and error."""
     rows: list[dict[str, Any]] = []
     frames = []
     for d in directories:
@@ -151,11 +177,11 @@ def compare_runs(directories: list[Path], *, png: Path | None = None) -> list[di
         rig = cfg.get("kind") == "rig-run"
         t = frame["time_s"].to_numpy(float)
         err = frame["reference_rad"].to_numpy(float) - frame["theta_measured_rad"].to_numpy(float)
-        window = t >= min(5.0, 0.5 * t[-1])
+        t_end = float(t[-1]) if t.size else 0.0  # a run killed before its first flush has no rows
+        window = t >= min(5.0, 0.5 * t_end)
         e = err[window & np.isfinite(err)]
-        stop: dict[str, Any] = {}
-        with contextlib.suppress(OSError, UnicodeDecodeError, json.JSONDecodeError):
-            stop = json.loads((Path(d) / "stop.json").read_bytes().decode("utf-8")) if rig else {}
+        stop = (stop_document(d) or {}) if rig else {}
+        status = (COMPLETED if stop else CRASHED) if rig else COMPLETED
         rows.append(
             {
                 "run": str(d),
@@ -163,11 +189,12 @@ def compare_runs(directories: list[Path], *, png: Path | None = None) -> list[di
                 "controller": cfg.get("controller"),
                 "plant": (cfg.get("rig") or {}).get("backend") if rig else cfg.get("plant"),
                 "rate_hz": cfg.get("rate_hz") if rig else None,
-                "duration_s": float(t[-1]),
+                "duration_s": t_end,
                 "max_error_deg": float(np.degrees(np.max(np.abs(e)))) if e.size else None,
                 "rms_error_deg": float(np.degrees(np.sqrt(np.mean(e**2)))) if e.size else None,
                 "trip": (stop.get("trip") or {}).get("reason") if rig else metrics.get("trip_reason"),
-                "completed": (Path(d) / "stop.json").is_file() if rig else True,
+                "completed": status == COMPLETED,
+                "status": status,
             }
         )
         frames.append((Path(d).name, t, frame["theta_measured_rad"].to_numpy(float), err, frame))

@@ -40,6 +40,7 @@ from hamlab.params.base import MAX_FILE_BYTES, check_seed, config_error, short
 from hamlab.params.models import RigParams
 from hamlab.params.presets import load_preset
 from hamlab.plant import ThesisPlant, TwinPlant
+from hamlab.plant import make_plant as _make_plant
 from hamlab.sim.result import SimulationResult
 from hamlab.sim.simulator import LimitWarning, simulate
 from hamlab.sim.step_metrics import step_response_metrics
@@ -48,11 +49,7 @@ SETTLING_BAND = 0.05
 
 
 def make_plant(kind: str, rig: RigParams) -> ThesisPlant | TwinPlant:
-    if kind == "thesis":
-        return ThesisPlant(rig)
-    if kind == "twin":
-        return TwinPlant(rig)
-    raise ConfigError(f"plant {kind!r} is unknown; expected 'thesis' or 'twin'")
+    return _make_plant(kind, rig)
 
 
 def experiment_metrics(res: SimulationResult) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from hamlab._jit import inline_jit, jit
 from hamlab.control.signals import M_OMEGA, M_PB, M_PT, M_ROD, M_THETA, SIGNAL_NAMES
 from hamlab.hydraulics.actuator import duty_budget_update
 from hamlab.params.models import RigParams, SafetyParams
+from hamlab.plant import safe_stop as ss
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -48,11 +49,11 @@ FloatArray = npt.NDArray[np.float64]
     L_ENABLED,
     L_PERIOD,
 ) = range(18)
-N_LIMITS = 18
-# State vector.
+# ... then the safe stop's parameters (hamlab.plant.safe_stop: slots 18 to 26).
+N_LIMITS = 18 + ss.N_STOP_LIMITS
+# State vector (then the safe stop's state, slots 9 to 13).
 I_TRIPPED, I_CODE, I_T, I_VALUE, I_LIMIT, I_UPREV, I_HAVE_UPREV, I_DUTY, I_SAFE = range(9)
-N_ISTATE = 9
-SAFE_ZERO, SAFE_HOLD_LAST, SAFE_HOLD_ROD = 0.0, 1.0, 2.0
+N_ISTATE = 9 + ss.N_STOP_STATE
 
 # Trip reasons (codes stored in the state).
 TRIP_NONE = 0
@@ -81,7 +82,10 @@ TRIP_NONE = 0
     TRIP_ESTOP,
     TRIP_SIGNAL,
     TRIP_LEAK,
-) = range(1, 25)
+    TRIP_LINK,
+    TRIP_MODEL_RESIDUAL,
+    TRIP_CONTROLLER,
+) = range(1, 28)
 #: code -> (reason, signal name or "", unit).
 REASONS: dict[int, tuple[str, str, str]] = {
     TRIP_NONFINITE_ANGLE: ("angle reading is not a finite number", "theta_rad", "rad"),
@@ -109,6 +113,9 @@ REASONS: dict[int, tuple[str, str, str]] = {
     TRIP_ESTOP: ("e-stop pressed", "", ""),
     TRIP_SIGNAL: ("stopped by the operator (signal or keyboard)", "", ""),
     TRIP_LEAK: ("a line's oil changed (a leak, or oil forced in)", "oil_change_m3", "m3"),
+    TRIP_LINK: ("the link to the rig was lost", "", ""),
+    TRIP_MODEL_RESIDUAL: ("the angle reading disagrees with the joint's model", "residual_rad", "rad"),
+    TRIP_CONTROLLER: ("the controller raised an exception", "", ""),
 }
 
 
@@ -184,17 +191,6 @@ def command_check(
 
 
 @inline_jit
-def safe_command(lim: FloatArray, u_prev: float, have_prev: float, rod: float) -> float:
-    """The command that holds the rig once tripped (see ``SafetyParams.safe_state``)."""
-    mode = lim[L_SAFE_MODE]
-    if mode == SAFE_HOLD_LAST and have_prev != 0.0:
-        return u_prev
-    if mode == SAFE_HOLD_ROD and math.isfinite(rod):
-        return rod
-    return float(min(max(0.0, lim[L_UMIN]), lim[L_UMAX]))
-
-
-@inline_jit
 def duty_next(lim: FloatArray, duty: float, ua: float, tripped: bool, dt: float) -> float:
     """The host-side duty-cycle budget after a sample's command (running above 1 % of range)."""
     if lim[L_DUTY_CAP] <= 0.0:
@@ -211,27 +207,65 @@ def check_measurement(lim: FloatArray, st: FloatArray, m: FloatArray, t: float) 
     code, value, limit = measurement_check(lim, m[M_THETA], m[M_OMEGA], m[M_ROD], m[M_PB], m[M_PT])
     if code != 0:
         latch(st, code, t, value, limit)
+    else:
+        st[ss.I_TRUST_TH] = m[M_THETA]  # what the safe stop may trust: a reading that passed
     return code
 
 
 @jit
-def command_out(lim: FloatArray, st: FloatArray, u: float, m: FloatArray, t: float, dt: float) -> float:
-    """The latching form of :func:`command_check`: the command to write (clipped to the
-    output range), the controller's or, once tripped, the safe one. The compiled fast path
-    runs the same sequence with its state in local variables."""
+def command_gate(lim: FloatArray, st: FloatArray, u: float, t: float, dt: float) -> float:
+    """The latching form of :func:`command_check`: the controller's command clipped to the
+    output range, or NaN once tripped (then the plant's safe stop gives the command)."""
     ua = clip_command(lim, u)
     if st[I_TRIPPED] == 0.0:
         code, value, limit = command_check(lim, u, ua, st[I_UPREV], st[I_HAVE_UPREV], st[I_DUTY], dt)
         if code != 0:
             latch(st, code, t, value, limit)
+    if st[I_TRIPPED] != 0.0:
+        return math.nan
+    return float(ua)
+
+
+@jit
+def commit(lim: FloatArray, st: FloatArray, ua: float, dt: float) -> None:
+    """After the command is chosen: the duty budget, the previous command, the safe one."""
     tripped = st[I_TRIPPED] != 0.0
     if tripped:
-        if st[I_SAFE] != st[I_SAFE]:  # NaN: the safe command is not chosen yet
-            st[I_SAFE] = safe_command(lim, st[I_UPREV], st[I_HAVE_UPREV], m[M_ROD])
-        ua = st[I_SAFE]
+        st[I_SAFE] = ua
     st[I_DUTY] = duty_next(lim, st[I_DUTY], ua, tripped, dt)
     st[I_UPREV] = ua
     st[I_HAVE_UPREV] = 1.0
+
+
+@jit
+def generic_safe_stop(
+    p: FloatArray,
+    lim: FloatArray,
+    ist: FloatArray,
+    meas: FloatArray,
+    u_prev: float,
+    have_prev: float,
+    dt: float,
+) -> float:
+    """The stop of a plant that declares none (a user's own I/O): the preset's choice, or
+    zero (category 0)."""
+    ss.begin(lim, ist, dt)
+    u = ss.preset_choice(lim, ist, u_prev, have_prev)
+    return float(u) if u == u else float(ss.clip_input(lim, 0.0))
+
+
+@jit
+def command_out(
+    lim: FloatArray, st: FloatArray, u: float, m: FloatArray, t: float, dt: float, p: FloatArray
+) -> float:
+    """:func:`command_gate`, the stop of a plant without its own (:func:`generic_safe_stop`)
+    once tripped, then :func:`commit`: the command to write. The plain loop and the rig
+    call the plant's own stop between the gate and the commit (:class:`Interlocks`); the
+    compiled fast path runs the same sequence with its state in local variables."""
+    ua = command_gate(lim, st, u, t, dt)
+    if ua != ua:
+        ua = generic_safe_stop(p, lim, st, m, st[I_UPREV], st[I_HAVE_UPREV], dt)
+    commit(lim, st, ua, dt)
     return float(ua)
 
 
@@ -285,7 +319,15 @@ def pack_limits(
     lim[L_NEED_OMEGA] = 1.0 if "omega_rad_per_s" in requires else 0.0
     lim[L_NEED_ROD] = 1.0 if "rod_position_m" in requires else 0.0
     lim[L_ENABLED] = 1.0 if enabled else 0.0
-    mode = {"zero": SAFE_ZERO, "hold-last": SAFE_HOLD_LAST}.get(safety.safe_state, SAFE_HOLD_LAST)
+    mode = {"zero": ss.STOP_ZERO, "hold-last": ss.STOP_HOLD_LAST}.get(safety.safe_state, ss.STOP_PLANT)
+    # The safe stop's parameters (hamlab.plant.safe_stop argues each).
+    lim[ss.L_STOP_S] = ss.STOP_S
+    lim[ss.L_RELIEF_PA] = ss.RELIEF_FRACTION * safety.max_line_pressure_pa
+    lim[ss.L_STOP_KD] = ss.STOP_KD_V_PER_PA_S
+    lim[ss.L_STOP_KR] = ss.STOP_KR_V_PER_PA
+    lim[ss.L_HOLD_LO] = min(safety.angle_min_rad + ss.STOP_MARGIN_RAD, 0.0)
+    lim[ss.L_HOLD_HI] = max(safety.angle_max_rad - ss.STOP_MARGIN_RAD, 0.0)
+    lim[ss.L_STOP_UMIN], lim[ss.L_STOP_UMAX] = input_limits
     if plant_kind == "twin" and params is not None:
         act, cyl = params.twin.actuator, params.twin.cylinder
         lim[L_ROD_LO] = -safety.rod_tolerance_m
@@ -296,11 +338,9 @@ def pack_limits(
             lim[L_DUTY_CYCLE] = act.duty_cycle
             # Running: a command above 1 % of its range moves the rod (voltage mode only).
             lim[L_DUTY_THRESHOLD] = 0.01 * max(abs(input_limits[0]), abs(input_limits[1]))
-        if safety.safe_state == "plant-default":
-            mode = SAFE_ZERO if act.input_mode == "voltage" else SAFE_HOLD_ROD
         if act.input_mode == "position":
             lim[L_DUTY_CAP] = 0.0  # a rod target is not a motor command
-    lim[L_SAFE_MODE] = mode
+    lim[L_SAFE_MODE] = lim[ss.L_STOP_MODE] = mode
     return lim
 
 
@@ -308,15 +348,24 @@ def initial_state(lim: FloatArray) -> FloatArray:
     st = np.zeros(N_ISTATE)
     st[I_DUTY] = lim[L_DUTY_CAP]
     st[I_SAFE] = np.nan
+    st[ss.I_STOP_T] = np.nan  # the stop has not begun
+    st[ss.I_STOP_HOLD] = np.nan
+    st[ss.I_STOP_DP] = np.nan
+    st[ss.I_TRUST_TH] = np.nan
     return st
 
 
 class Interlocks:
     """The interlocks of one run: limits, latched state, and the trip as an event."""
 
-    def __init__(self, limits: FloatArray) -> None:
+    def __init__(self, limits: FloatArray, *, plant: Any = None) -> None:
+        """``plant``: the plant whose safe stop acts after a trip (its ``parts.safe_stop``
+        on its ``packed`` parameters); None for a plant that declares none (zero)."""
         self.limits = np.ascontiguousarray(limits, dtype=np.float64)
         self.state = initial_state(self.limits)
+        parts = getattr(plant, "parts", None)
+        self._stop = getattr(parts, "safe_stop", None) or generic_safe_stop
+        self._p = np.ascontiguousarray(getattr(plant, "packed", np.zeros(1)), dtype=np.float64)
 
     @classmethod
     def for_run(
@@ -329,6 +378,7 @@ class Interlocks:
         params: RigParams | None = None,
         enabled: bool = True,
         sample_period_s: float = 0.0,
+        plant: Any = None,
     ) -> Interlocks:
         return cls(
             pack_limits(
@@ -339,7 +389,8 @@ class Interlocks:
                 params=params,
                 enabled=enabled,
                 sample_period_s=sample_period_s,
-            )
+            ),
+            plant=plant,
         )
 
     def reset(self) -> None:
@@ -349,20 +400,41 @@ class Interlocks:
     def tripped(self) -> bool:
         return bool(self.state[I_TRIPPED] != 0.0)
 
+    def event_time_s(self) -> float:
+        """When the latched trip happened (s; NaN before any)."""
+        return float(self.state[I_T]) if self.tripped else math.nan
+
     def check_measurement(self, measurement: FloatArray, t_s: float) -> int:
         return int(check_measurement(self.limits, self.state, measurement, float(t_s)))
 
     def command_out(self, command: float, measurement: FloatArray, t_s: float, dt_s: float) -> float:
-        return float(
-            command_out(self.limits, self.state, float(command), measurement, float(t_s), float(dt_s))
-        )
+        """The command to write: the controller's, clipped, or once tripped the plant's
+        safe stop (:mod:`hamlab.plant.safe_stop`)."""
+        lim, st, dt = self.limits, self.state, float(dt_s)
+        ua = float(command_gate(lim, st, float(command), float(t_s), dt))
+        if ua != ua:
+            ua = float(self._stop(self._p, lim, st, measurement, st[I_UPREV], st[I_HAVE_UPREV], dt))
+        commit(lim, st, ua, dt)
+        return ua
 
     def warm_up(self) -> None:
-        """Compile the checks now on scratch copies (see :meth:`Controller.warm_up`)."""
+        """Compile (or load) every path now, on scratch copies, a trip and the safe stop
+        included: nothing may compile after the first sample (a first trip that loads
+        numba's dispatcher while the loop writes commands is a late trip)."""
+        lim = self.limits
         m = np.zeros(5)
+        for tripped in (False, True):
+            st = self.state.copy()
+            check_measurement(lim, st, m, 0.0)
+            if tripped:
+                latch(st, TRIP_EXTERNAL, 0.0, math.nan, math.nan)
+            ua = float(command_gate(lim, st, 0.0, 0.0, 1e-3))
+            if ua != ua:
+                ua = float(self._stop(self._p, lim, st, m, st[I_UPREV], st[I_HAVE_UPREV], 1e-3))
+            commit(lim, st, ua, 1e-3)
+            event_from_state(st)
         st = self.state.copy()
-        check_measurement(self.limits, st, m, 0.0)
-        command_out(self.limits, st, 0.0, m, 0.0, 1e-3)
+        command_out(lim, st, 0.0, m, 0.0, 1e-3, self._p)
 
     def trip_external(
         self, t_s: float, code: int = TRIP_EXTERNAL, value: float = math.nan, limit: float = math.nan

@@ -34,7 +34,7 @@ from hamlab.control.base import Controller
 from hamlab.control.estimators import Estimator
 from hamlab.control.signals import N_SIGNALS
 from hamlab.errors import ConfigError
-from hamlab.loop.interlocks import Interlocks, TripEvent
+from hamlab.loop.interlocks import TRIP_CONTROLLER, Interlocks, TripEvent
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -79,6 +79,8 @@ class LoopOutcome:
     trip: TripEvent | None
     last_t_s: float
     stopped_by: str  # "clock" (the end), "trip", "plant" (diverged or failed), "callback"
+    #: A controller's exception that tripped the loop (``controller_errors_trip``).
+    error: Exception | None = None
 
 
 def check_pair(controller: Controller, input_unit: str, measured: Iterable[str], plant_kind: str) -> None:
@@ -108,14 +110,20 @@ def run_loop(
     logger: LoopLogger | None = None,
     *,
     stop_on_trip: bool = False,
+    stop_after_trip_s: float = 0.0,
     on_sample: Callable[[int, float], bool | None] | None = None,
+    controller_errors_trip: bool = False,
 ) -> LoopOutcome:
     """Run the loop until the clock ends (see the module docstring for each sample).
 
-    ``stop_on_trip``: end the loop at the first trip, after writing the safe command
-    (the rig does; a simulation keeps the plant running on the safe command so the
-    result shows what followed). ``on_sample(k, t)`` is called after each sample; a
-    true return ends the loop (live sources, e-stops).
+    ``stop_on_trip``: end the loop ``stop_after_trip_s`` after the first trip, the plant's
+    safe stop written at every sample until then (the rig does: a category-1 stop's
+    controlled phase; 0 ends after the first safe command). A simulation keeps the plant
+    running on the safe stop so the result shows what followed. ``on_sample(k, t)`` is
+    called after each sample; a true return ends the loop (live sources, e-stops).
+    ``controller_errors_trip``: a controller that raises trips the interlocks (the
+    exception is kept as :attr:`LoopOutcome.error`) and the safe stop acts, instead of
+    the exception leaving the loop.
     """
     nominal = controller.sample_period_s
     # Compile (or load) every numba part before the first sample, not during it.
@@ -127,6 +135,7 @@ def run_loop(
     k = 0
     t = math.nan
     stopped_by = "clock"
+    error: Exception | None = None
     failed = getattr(io, "failed", None)
     for item in clock:
         if isinstance(item, tuple):  # a virtual clock knows its intervals exactly
@@ -140,7 +149,15 @@ def run_loop(
         measurement = estimator.estimate(reading, dt)
         ref = reference.at(t)
         if interlocks.check_measurement(measurement, t) == 0:
-            command = controller.step_vector(t, measurement, ref, dt)
+            if controller_errors_trip:
+                try:
+                    command = controller.step_vector(t, measurement, ref, dt)
+                except Exception as exc:
+                    error = error or exc
+                    interlocks.trip_external(t, TRIP_CONTROLLER)
+                    command = math.nan
+            else:
+                command = controller.step_vector(t, measurement, ref, dt)
         else:
             command = math.nan
         written = interlocks.command_out(command, measurement, t, dt)
@@ -152,10 +169,10 @@ def run_loop(
         if on_sample is not None and on_sample(k - 1, t):
             stopped_by = "callback"
             break
-        if stop_on_trip and interlocks.tripped:
+        if stop_on_trip and interlocks.tripped and t - interlocks.event_time_s() >= stop_after_trip_s - 1e-12:
             stopped_by = "trip"
             break
     else:
         if failed is not None and bool(getattr(io, "failed", False)):
             stopped_by = "plant"
-    return LoopOutcome(samples=k, trip=interlocks.event(), last_t_s=t, stopped_by=stopped_by)
+    return LoopOutcome(samples=k, trip=interlocks.event(), last_t_s=t, stopped_by=stopped_by, error=error)

@@ -35,6 +35,7 @@ from hamlab._jit import inline_jit, python_version
 from hamlab._math import quadratic
 from hamlab.params.models import RigParams
 from hamlab.plant import joint
+from hamlab.plant import safe_stop as ss
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -202,3 +203,39 @@ def loop_sample(x: FloatArray, u: float, p: FloatArray, mon: FloatArray, extra: 
 @inline_jit
 def loop_hold(x: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
     """Monitors after a hold interval (nothing for the thesis plant)."""
+
+
+@inline_jit
+def safe_stop(
+    p: FloatArray,
+    lim: FloatArray,
+    ist: FloatArray,
+    meas: FloatArray,
+    u_prev: float,
+    have_prev: float,
+    dt: float,
+) -> float:
+    """The thesis plant's safe stop (category 2, hold; :mod:`hamlab.plant.safe_stop`): the U
+    that balances the arm at its last trusted angle, clamped inside the limits, chosen at
+    the stop's first sample and held."""
+    ss.begin(lim, ist, dt)
+    if ist[ss.I_STOP_HOLD] != ist[ss.I_STOP_HOLD]:
+        u = ss.preset_choice(lim, ist, u_prev, have_prev)
+        if u != u:
+            th = ist[ss.I_TRUST_TH]
+            if th != th:
+                th = 0.0  # nothing trusted yet: the mid angle, where a run starts
+            th = min(max(th, lim[ss.L_HOLD_LO]), lim[ss.L_HOLD_HI])
+            r = p[I_R]
+            k = quadratic(r * math.sin(th), p[I_K0], p[I_K1], p[I_K2])
+            u = (p[I_TAU_EXT] - p[I_W] * math.sin(math.pi / 4 + th)) / (r * math.cos(th)) - r * k * math.sin(
+                th
+            )
+        ist[ss.I_STOP_HOLD] = ss.clip_input(lim, u)
+    return float(ist[ss.I_STOP_HOLD])
+
+
+def stop_phase_s(p: FloatArray) -> float:
+    """How long the safe stop's controlled phase lasts (s): none, the hold acts at once."""
+    del p
+    return 0.0

@@ -40,6 +40,7 @@ from hamlab.muscle.passive import pack_passive, passive_force_n
 from hamlab.muscle.static import law_constants, tondu_lopez_per_pa_m2
 from hamlab.params.models import RigParams
 from hamlab.plant import joint
+from hamlab.plant import safe_stop as ss
 from hamlab.plant import thesis_dynamics as thesis
 
 FloatArray = npt.NDArray[np.float64]
@@ -583,3 +584,40 @@ def loop_hold(y: FloatArray, ts: float, p: FloatArray, mon: FloatArray) -> None:
     running = abs(y[3]) > 0.01 * p[I_V0]
     mon[MON_DUTY] = duty_budget_update(mon[MON_DUTY], running, ts, p[I_DUTY_CYCLE], p[I_DUTY_CAP])
     mon[MON_DUTY_MIN] = min(mon[MON_DUTY_MIN], mon[MON_DUTY])
+
+
+@inline_jit
+def safe_stop(
+    p: FloatArray,
+    lim: FloatArray,
+    ist: FloatArray,
+    meas: FloatArray,
+    u_prev: float,
+    have_prev: float,
+    dt: float,
+) -> float:
+    """The twin's safe stop (:mod:`hamlab.plant.safe_stop`). Voltage input: category 1,
+    pressure-aware (a damper on the lines' pressure difference for the controlled phase,
+    relief of a line above the relief pressure at any time, else 0 V). Position input:
+    hold the rod where it was measured at the stop's first sample."""
+    first = ss.begin(lim, ist, dt)
+    if first:
+        ist[ss.I_STOP_DP] = math.nan
+        ist[ss.I_STOP_RATE] = 0.0
+    u = ss.preset_choice(lim, ist, u_prev, have_prev)
+    if u == u:
+        return float(u)
+    if p[I_MODE] != 0.0:
+        if ist[ss.I_STOP_HOLD] != ist[ss.I_STOP_HOLD]:
+            rod = meas[2]
+            ist[ss.I_STOP_HOLD] = ss.clip_input(
+                lim, rod if rod == rod else (u_prev if have_prev != 0.0 else p[I_XMID])
+            )
+        return float(ist[ss.I_STOP_HOLD])
+    damper, relief = ss.pressure_terms(lim, ist, meas[3], meas[4], dt)
+    return float(ss.clip_input(lim, damper + relief))
+
+
+def stop_phase_s(p: FloatArray) -> float:
+    """How long the safe stop's controlled phase lasts (s): the damper's, in voltage mode."""
+    return ss.STOP_S if p[I_MODE] == 0.0 else 0.0

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import abc
 import threading
+from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -35,6 +36,41 @@ from hamlab.params.models import RigParams
 
 FloatArray = npt.NDArray[np.float64]
 RigState = Literal["unconfigured", "inactive", "active", "finalized"]
+
+
+@dataclass(frozen=True)
+class Guarantees:
+    """What a backend can and cannot promise when the host fails (said at every run's
+    start, recorded in its ``events.jsonl``).
+
+    Each field is one sentence in the operator's words.
+    """
+
+    #: What stops the actuator if the host stalls or dies (a board's watchdog, an external
+    #: relay on a heartbeat line, or nothing).
+    host_stall: str
+    #: The time from the host's last command to the output being made safe without the
+    #: host (s), or None when nothing but the host can make it safe.
+    hardware_watchdog_s: float | None
+    #: How an e-stop input acts (in hardware, observed by the host, or not wired).
+    estop: str
+    #: Where the safe stop runs and what it is (the plant's stop category).
+    safe_stop: str
+
+    def lines(self) -> list[str]:
+        return [
+            f"if the host stalls: {self.host_stall}",
+            f"e-stop: {self.estop}",
+            f"safe stop: {self.safe_stop}",
+        ]
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "host_stall": self.host_stall,
+            "hardware_watchdog_s": self.hardware_watchdog_s,
+            "estop": self.estop,
+            "safe_stop": self.safe_stop,
+        }
 
 
 class RigReading(NamedTuple):
@@ -96,6 +132,15 @@ class Rig(abc.ABC):
     def mark_start(self) -> None:  # noqa: B027 (optional hook)
         """The run's first sample is about to be taken (the simulated rig times its faults
         from here)."""
+
+    def guarantees(self) -> Guarantees:
+        """What this backend promises when the host fails (override per backend)."""
+        return Guarantees(
+            host_stall="nothing outside the host: the output keeps its last value",
+            hardware_watchdog_s=None,
+            estop="not wired",
+            safe_stop="run by the host only",
+        )
 
     def safe_command(self) -> float:
         """The command :meth:`safe` writes (the preset's safe state; 0 V by default)."""

@@ -66,12 +66,14 @@ import numpy.typing as npt
 
 from hamlab.control.base import Controller
 from hamlab.control.estimators import Estimator, estimator_for
-from hamlab.control.signals import M_ROD, M_THETA, N_SIGNALS
-from hamlab.errors import ConfigError, HardwareError, SafetyTrip
+from hamlab.control.signals import M_ROD, M_THETA, N_SIGNALS, Measurement, ReferenceSample
+from hamlab.errors import ConfigError, HardwareError, RigFault, SafetyTrip
 from hamlab.loop import interlocks as il
 from hamlab.loop.interlocks import Interlocks, TripEvent
 from hamlab.loop.runner import check_pair, run_loop
+from hamlab.plant import make_plant
 from hamlab.plant import twin_dynamics as tm
+from hamlab.plant.safe_stop import CATEGORY
 from hamlab.rig.base import Rig
 from hamlab.rig.recorder import RunRecorder
 from hamlab.sim.references import Reference
@@ -160,6 +162,10 @@ class WallClock:
             k = k_next
 
 
+#: A backend's declared fault (hamlab.errors.RigFault.kind) -> the trip it ends the run with.
+_FAULT_CODES = {"estop": il.TRIP_ESTOP, "device": il.TRIP_DEVICE, "link": il.TRIP_LINK}
+
+
 class _Watchdog(threading.Thread):
     """Writes the safe command and trips when the loop's heartbeat stops."""
 
@@ -197,11 +203,18 @@ class _RigIO:
         self._stall_rod = math.nan
         self._u_mean = 0.0
         self._oil0: tuple[float, float] | None = None
+        #: What the backend wrote at the last sample (the record's ``written``).
+        self.written = math.nan
         self._twin_p: FloatArray | None = None
         if session.rig.plant_kind == "twin" and {"rod_position_m", "biceps_pressure_pa"} <= set(
             session.rig.measured
         ):
             self._twin_p = tm.pack_twin(session.rig.params)
+
+    def warm_up(self) -> None:
+        """Compile (or load) the host checks' numba parts now, not at the first sample."""
+        if self._twin_p is not None:
+            tm.oil_volumes_at_zero_gauge_m3(np.array([0.0, 0.0, 0.03, 0.0, 1e6, 1e5]), self._twin_p)
 
     def read(self, t_s: float) -> FloatArray:
         s = self.s
@@ -269,13 +282,20 @@ class _RigIO:
         self._t_last = t
 
     def write(self, command: float) -> None:
+        """Write the loop's command (after a trip, the safe stop's); what went out is
+        :attr:`written` (a backend may clip it, or hold its safe value)."""
         s = self.s
         t0 = time.perf_counter()
         s.compute_s = t0 - self.t_read_end
-        if s.interlocks.tripped:  # a trip from another thread since the check: safe, now
+        ilk = s.interlocks
+        if ilk.tripped and command != ilk.state[il.I_SAFE]:
+            # A trip from another thread after this sample's command was chosen: safe, now.
             s.rig.safe()
         else:
             s.rig.write(command)
+        self.written = s.rig.last_command
+        if ilk.tripped and s._safe_wall_s != s._safe_wall_s:
+            s._safe_wall_s = time.monotonic()
         self.write_s = time.perf_counter() - t0
 
 
@@ -352,7 +372,7 @@ class _RigLogger:
             float(measurement[3]),
             float(measurement[4]),
             float(command),
-            float(written),
+            float(io.written),
             1.0 if tripped else 0.0,
             1.0 if missed else 0.0,
         )
@@ -436,6 +456,8 @@ class RigSession:
             controller.update(sample_period_s=self.period_s)
         self.estimator = estimator if estimator is not None else estimator_for(rig.params.sensor)
         self.estimator.at_interval(self.period_s)
+        #: The model of what the rig is: its safe stop, its hold input, its host checks.
+        self.plant: Any = getattr(rig, "plant", None) or make_plant(rig.plant_kind, rig.params)
         self.interlocks = Interlocks.for_run(
             rig.params.safety,
             input_limits=rig.input_limits,
@@ -443,7 +465,10 @@ class RigSession:
             plant_kind=rig.plant_kind,
             params=rig.params,
             sample_period_s=self.period_s,
+            plant=self.plant,
         )
+        #: How long the loop goes on after a trip, writing the safe stop's commands.
+        self.stop_phase_s = float(self.plant.parts.stop_phase_s(self.plant.packed))
         self.settings = settings if settings is not None else RunnerSettings()
         self.settings_grace_s = 0.1  # the tracking check starts after the first 0.1 s
         self.transient_s = (
@@ -466,6 +491,8 @@ class RigSession:
         self._trip_logged = False
         self._last_row: tuple[float, ...] | None = None
         self._trip_wall_s = math.nan
+        #: When the first safe command after the trip was written (monotonic s).
+        self._safe_wall_s = math.nan
         self._trip_lock = threading.Lock()
         self.recorder = (
             RunRecorder(
@@ -504,6 +531,8 @@ class RigSession:
                 self.detail = detail
                 self._trip_wall_s = time.monotonic()
         self.rig.safe()
+        if self._safe_wall_s != self._safe_wall_s and not self.rig.safe_error:
+            self._safe_wall_s = time.monotonic()
 
     def _log_trip(self, trip: TripEvent | None = None) -> None:
         """The trip as an event in ``events.jsonl`` (once) and a line on the console."""
@@ -582,11 +611,17 @@ class RigSession:
         try:
             if self.recorder is not None and note:
                 self.recorder.event("note", 0.0, message=note)
-            # Compile or load every numba part, and take one reading, before the clock starts.
+            self._say_guarantees()
+            # Compile or load every part (a trip's path and the safe stop included), and
+            # take one reading, before the clock starts: nothing loads after the first sample.
             self.controller.warm_up()
             self.estimator.warm_up()
             self.interlocks.warm_up()
-            self.rig.read()
+            self.reference.at(0.0)
+            self.io.warm_up()
+            first = self.rig.read().values.copy()
+            self.last_reading = first
+            self._bumpless_start(first)
             if self.rig.state == "inactive":  # activate last: a board's watchdog starts here
                 self.rig.activate()
             if self.recorder is not None:
@@ -603,13 +638,24 @@ class RigSession:
                 self.interlocks,
                 _RigLogger(self),
                 stop_on_trip=True,
+                stop_after_trip_s=self.stop_phase_s,
                 on_sample=on_sample,
+                controller_errors_trip=True,
             )
             stopped_by = outcome.stopped_by
+            if outcome.error is not None:
+                err = outcome.error
+                self.detail = self.detail or f"{type(err).__name__}: {err}"
+                if self.recorder is not None:
+                    self.recorder.event("error", outcome.last_t_s, message=f"{type(err).__name__}: {err}")
             if stopped_by == "clock" and self.clock.stop and outcome.samples <= self.clock.n_deadlines:
                 # A stop asked for before the clock's end (an e-stop during the warm-up, or
                 # between two samples) is the operator's stop, not the end of the run.
                 stopped_by = "callback"
+        except RigFault as exc:
+            code = _FAULT_CODES.get(exc.kind, il.TRIP_HARDWARE)
+            self.trip(code, detail=str(exc))
+            stopped_by = "trip"
         except SafetyTrip as exc:
             self.trip(il.TRIP_DEVICE, detail=str(exc))
             stopped_by = "trip"
@@ -637,19 +683,56 @@ class RigSession:
         self._log_safe_row()
         return self._finish(stopped_by)
 
+    def _say_guarantees(self) -> None:
+        """What this backend promises if the host fails, and the plant's safe stop: on the
+        console and in the run's events, at every run's start."""
+        g = self.rig.guarantees()
+        mode = (
+            "thesis"
+            if self.rig.plant_kind == "thesis"
+            else f"twin-{self.rig.params.twin.actuator.input_mode}"
+        )
+        lines = [*g.lines(), f"the plant's stop: {CATEGORY.get(mode, 'zero (category 0)')}"]
+        for line in lines:
+            print(f"hamlab: {self.rig.kind} rig: {line}", file=sys.stderr)
+        if self.recorder is not None:
+            self.recorder.event("guarantees", 0.0, **g.to_dict(), plant_stop=lines[-1])
+
+    def _bumpless_start(self, reading: FloatArray) -> None:
+        """Start the controller at the input that holds the rig as it is (the valves set
+        the muscles before the loop closes), as a simulation does: a PID's integrator
+        starts at the ≈ −146 N that holds the thesis arm, not at 0 N."""
+        x = self.plant.initial_state(0.0).copy()
+        th = float(reading[M_THETA])
+        if not math.isfinite(th):
+            return  # the first sample's check will trip on it
+        x[0] = th
+        if x.size >= 6:  # the twin: the rod and the lines where they are measured
+            for slot, i in ((2, M_ROD), (4, 3), (5, 4)):
+                if math.isfinite(float(reading[i])):
+                    x[slot] = float(reading[i])
+        ref = ReferenceSample(*(float(v) for v in self.reference.at(0.0)[:3]))
+        self.controller.reset()
+        self.controller.bumpless_start(float(self.plant.hold_input(x)), Measurement(th, 0.0), ref)
+
     def _log_safe_row(self) -> None:
         """A last row for the safe command written after the last sample (the run's end, or
-        a trip from outside the loop: a signal, the watchdog, an e-stop between samples), so
-        the record ends in the state the rig was left in."""
+        a trip from outside the loop: a signal, the watchdog, an e-stop between samples or
+        during the warm-up), so the record ends in the state the rig was left in, and a
+        tripped run always has a tripped row. ``written`` is what went out: NaN when the
+        backend could not write it (the trip's detail says why)."""
         last = self._last_row
-        try:
-            safe = float(self.rig.safe_command())
-        except Exception:  # a backend that cannot say: the trip event has the reason
-            return
-        if last is None or last[13] == safe:
-            return
+        written = math.nan if self.rig.safe_error else float(self.rig.last_command)
         tripped = 1.0 if self.interlocks.tripped else 0.0
-        row = (self._now_rel(), math.nan, 0.0, 0.0, 0.0, *last[5:12], math.nan, safe, tripped, 0.0)
+        same = last is not None and (last[13] == written or (written != written and last[13] != last[13]))
+        if same and last is not None and last[14] == tripped:
+            return
+        if last is not None:
+            signals = last[5:12]
+        else:  # no sample was taken (stopped in the warm-up): the last reading the rig gave
+            r = self.last_reading
+            signals = (math.nan, math.nan, *(float(v) for v in r[:N_SIGNALS]))
+        row = (self._now_rel(), math.nan, 0.0, 0.0, 0.0, *signals, math.nan, written, tripped, 0.0)
         self.rows.append(row)
         if self.recorder is not None:
             self.recorder.row(row)
@@ -668,8 +751,10 @@ class RigSession:
         if link is not None:
             with contextlib.suppress(Exception):
                 timing["link"] = dict(link)
-        if trip is not None and self._trip_wall_s == self._trip_wall_s:
-            timing["trip_latency_s"] = max(0.0, self._trip_wall_s - (self.clock.t0 + trip.t_s))
+        if trip is not None and self._safe_wall_s == self._safe_wall_s and self.clock.t0 == self.clock.t0:
+            # From the trip (its sample, or the moment another thread latched it) to the
+            # write of the first safe command having returned.
+            timing["trip_latency_s"] = max(0.0, self._safe_wall_s - (self.clock.t0 + trip.t_s))
         metrics = self._metrics()
         if self.recorder is not None:
             self._log_trip(trip)

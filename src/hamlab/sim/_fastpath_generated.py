@@ -21,8 +21,8 @@ from hamlab.loop.interlocks import (
     duty_next,
     latch,
     measurement_check,
-    safe_command,
 )
+from hamlab.plant.safe_stop import I_TRUST_TH
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
 from hamlab.sim.sensor import noise_draw, seed_noise, sense
 from hamlab.control.adaptive import adaptive_core
@@ -55,6 +55,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -71,6 +72,8 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = backstepping_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -81,9 +84,9 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -107,6 +110,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -148,6 +152,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -164,6 +169,8 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = adaptive_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -174,9 +181,9 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -200,6 +207,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -241,6 +249,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -257,6 +266,8 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = pid_law(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -267,9 +278,9 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -293,6 +304,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -334,6 +346,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -350,6 +363,8 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = open_loop_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -360,9 +375,9 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -386,6 +401,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -427,6 +443,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -443,6 +460,8 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = cascade_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -453,9 +472,9 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _twin_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -479,6 +498,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -520,6 +540,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -536,6 +557,8 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = pid_law(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -546,9 +569,9 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _twin_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -572,6 +595,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -613,6 +637,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -629,6 +654,8 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = open_loop_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -639,9 +666,9 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _twin_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -665,6 +692,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -706,6 +734,7 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -722,6 +751,8 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = sliding_mode_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -732,9 +763,9 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -758,6 +789,7 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -799,6 +831,7 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -815,6 +848,8 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = linear_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -825,9 +860,9 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -851,6 +886,7 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -892,6 +928,7 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -908,6 +945,8 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = pipff_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -918,9 +957,9 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -944,6 +983,7 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -985,6 +1025,7 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -1001,6 +1042,8 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = fuzzy_pid_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -1011,9 +1054,9 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -1037,6 +1080,7 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit
@@ -1078,6 +1122,7 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -1094,6 +1139,8 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = neural_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -1104,9 +1151,9 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = _thesis_dynamics.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -1130,6 +1177,7 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit

@@ -82,8 +82,8 @@ from hamlab.loop.interlocks import (
     duty_next,
     latch,
     measurement_check,
-    safe_command,
 )
+from hamlab.plant.safe_stop import I_TRUST_TH
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
 from hamlab.sim.sensor import noise_draw, seed_noise, sense
 {imports}
@@ -107,6 +107,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     have_prev = ist[I_HAVE_UPREV]
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
+    trust = ist[I_TRUST_TH]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -123,6 +124,8 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
             if code != 0:
                 latch(ist, code, t, value, limit)
                 tripped = True
+            else:
+                trust = meas[0]
         if not tripped:
             u = {law_alias}(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -133,9 +136,9 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
         else:
             u = np.nan
         if tripped:
-            if u_safe != u_safe:
-                u_safe = safe_command(lim, u_prev, have_prev, meas[2])
-            ua = u_safe
+            ist[I_TRUST_TH] = trust
+            ua = {plant_alias}.safe_stop(p, lim, ist, meas, u_prev, have_prev, ts)
+            u_safe = ua
         duty = duty_next(lim, duty, ua, tripped, ts)
         u_prev = ua
         have_prev = 1.0
@@ -159,6 +162,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     ist[I_HAVE_UPREV] = have_prev
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
+    ist[I_TRUST_TH] = trust
 
 
 @parallel_jit

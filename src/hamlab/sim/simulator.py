@@ -171,6 +171,7 @@ def _interlocks(plant: Any, controller: Controller, enabled: bool) -> Interlocks
         params=plant.params,
         enabled=enabled,
         sample_period_s=controller.sample_period_s,
+        plant=plant,
     )
 
 
