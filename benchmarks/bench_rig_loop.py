@@ -7,7 +7,10 @@ loop's compute time p99 (ms: estimate, interlocks, law). The baseline, in the sa
 is the bare clock: the same absolute-deadline loop doing nothing, whose lateness is what
 the OS and the spin give; the ratio says what the loop's own work adds.
 
-Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--panel] [--repeats N]``.
+Usage: ``python benchmarks/bench_rig_loop.py [--json] [--duration S] [--panel] [--repeats N]``,
+or ``--spurious N``: N clean runs at 1 kHz (3 s each unless ``--duration`` is shorter) with a
+second process loading the other core, counting the trips (all spurious; target at most 1
+in 200) and their reasons.
 The headline runs ask for SCHED_FIFO and locked memory, as ``hamlab rig run`` does by
 default; ``*_no_realtime`` are the same without (``--no-realtime``). ``--panel`` measures
 the panel's run with Debian's chromium showing the page and streaming, against the same
@@ -121,14 +124,77 @@ def panel_run(
     return {"lateness_p99_ms": t["lateness_p99_ms"], "missed_deadlines": t["missed_deadlines"]}
 
 
+#: As ``hamlab rig run`` runs by default: real-time priority where the OS allows.
+AS_CLI = RunnerSettings(realtime_priority=True)
+
+
+def _burn(stop: Any) -> None:  # a second process loading the other core
+    x = 0.0
+    while not stop.is_set():
+        for i in range(100_000):
+            x += i * 1e-9
+
+
+def spurious(n_runs: int, duration_s: float, rate_hz: float = 1000.0) -> dict[str, Any]:
+    """``n_runs`` clean runs (no fault) of the thesis backstepping law on the simulated twin at
+    ``rate_hz``, with another process loading the second core and the runner's default
+    settings (watchdog, deadline policy, host checks): every trip is spurious. Target: at
+    most 1 in 200."""
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from hamlab.control import make_controller
+
+    rig = load_preset("thesis")
+    ctx = mp.get_context("spawn")
+    stop = ctx.Event()
+    burner = ctx.Process(target=_burn, args=(stop,), daemon=True)
+    burner.start()
+    reasons: dict[str, int] = {}
+    first_sample_ms: list[float] = []
+    try:
+        for i in tqdm(range(n_runs), desc="clean runs", disable=None):
+            sim = SimulatedRig(rig, plant="twin", rate_hz=rate_hz, seed=i)
+            ctrl = make_controller("backstepping", rig, "twin")
+            with sim:
+                res = RigSession(
+                    sim, ctrl, Sine(0.1, math.radians(20.0)), duration_s=duration_s, settings=AS_CLI
+                ).run()
+            if res.trip is not None:
+                reasons[res.trip.reason] = reasons.get(res.trip.reason, 0) + 1
+            if res.rows:
+                first_sample_ms.append(res.rows[0][3] * 1e3)
+    finally:
+        stop.set()
+        burner.join(5)
+    tripped = sum(reasons.values())
+    return {
+        "spurious_runs": n_runs,
+        "spurious_duration_s": duration_s,
+        "spurious_rate_hz": rate_hz,
+        "spurious_trips": tripped,
+        "spurious_fraction": tripped / n_runs,
+        "spurious_reasons": reasons,
+        "first_sample_compute_p99_ms": float(np.percentile(first_sample_ms, 99)) if first_sample_ms else None,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     ap.add_argument("--panel", action="store_true", help="also the panel's run with chromium streaming")
     ap.add_argument("--repeats", type=int, default=3, help="panel runs of each kind (median reported)")
+    ap.add_argument(
+        "--spurious", type=int, default=0, metavar="N", help="only N clean 1 kHz runs under load: count trips"
+    )
     args = ap.parse_args()
     out: dict[str, Any] = {}
+    if args.spurious:
+        out = spurious(args.spurious, min(args.duration, 3.0))
+        print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+        return
     # As ``hamlab rig run`` runs by default: real-time priority where the OS allows (root, or
     # CAP_SYS_NICE); then without it (``--no-realtime``), and the bare clock.
     for rate in (1000.0, 500.0):
