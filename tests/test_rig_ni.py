@@ -19,12 +19,19 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from nidaqmx.constants import LineGrouping, TerminalConfiguration
-from nidaqmx.task.collections import AIChannelCollection, AOChannelCollection, DIChannelCollection
+from nidaqmx.error_codes import DAQmxErrors
+from nidaqmx.errors import DaqError, DaqReadError, DaqWriteError
+from nidaqmx.task.collections import (
+    AIChannelCollection,
+    AOChannelCollection,
+    DIChannelCollection,
+    DOChannelCollection,
+)
 
 from hamlab.cli.rig_wiring import wiring
 from hamlab.control.signals import M_OMEGA, M_PB, M_PT, M_ROD, M_THETA
-from hamlab.errors import ConfigError, HardwareError
-from hamlab.rig.ni import NiDaqRig
+from hamlab.errors import ConfigError, EStopPressed, HardwareError, LinkLost, RigFault
+from hamlab.rig.ni import LINK_LOST_ERRORS, NiDaqRig
 from hamlab.rig.rigfile import RigFile, load_rig_file
 
 REAL_TASK = nidaqmx.Task  # before any test patches it
@@ -82,6 +89,11 @@ ESTOP = """
 line = "port0/line0"
 active_low = {active_low}
 """
+HEARTBEAT = """
+[nidaqmx.heartbeat]
+line = "port0/line1"
+relay_timeout_s = {relay_timeout_s}
+"""
 
 
 def rig_text(
@@ -93,6 +105,7 @@ def rig_text(
     ao_min: float = -10.0,
     ao_max: float = 10.0,
     active_low: str = "true",
+    heartbeat_s: float | None = None,
 ) -> str:
     text = HEAD + ELBOW.format(vpr=VPR, sign=sign)
     if sensors:
@@ -100,6 +113,8 @@ def rig_text(
     text += ACTUATOR.format(ao_min=ao_min, ao_max=ao_max, polarity=polarity)
     if estop:
         text += ESTOP.format(active_low=active_low)
+    if heartbeat_s is not None:
+        text += HEARTBEAT.format(relay_timeout_s=heartbeat_s)
     return text
 
 
@@ -125,18 +140,27 @@ class FakeTasks:
         task.ai_channels = mock.create_autospec(AIChannelCollection, instance=True)
         task.ao_channels = mock.create_autospec(AOChannelCollection, instance=True)
         task.di_channels = mock.create_autospec(DIChannelCollection, instance=True)
+        task.do_channels = mock.create_autospec(DOChannelCollection, instance=True)
         self.made.append(task)
         return task
 
     def of(self, kind: str) -> Any:
         """The task whose ``<kind>_channels`` collection got a channel."""
-        method = {"ai": "add_ai_voltage_chan", "ao": "add_ao_voltage_chan", "di": "add_di_chan"}[kind]
+        method = {
+            "ai": "add_ai_voltage_chan",
+            "ao": "add_ao_voltage_chan",
+            "di": "add_di_chan",
+            "do": "add_do_chan",
+        }[kind]
         found = [t for t in self.made if getattr(getattr(t, f"{kind}_channels"), method).called]
         assert len(found) == 1, f"expected one {kind} task, got {len(found)}"
         return found[0]
 
     def ao_values(self) -> list[float]:
         return [c.args[0] for c in self.of("ao").write.call_args_list]
+
+    def heartbeat(self) -> list[bool]:
+        return [c.args[0] for c in self.of("do").write.call_args_list]
 
 
 @pytest.fixture
@@ -204,6 +228,15 @@ def test_the_shipped_rig_file_is_the_thesis_rig(tasks: FakeTasks) -> None:
     assert rig.measured == ("theta_rad",)
     elbow = rig.rig_file.nidaqmx.elbow
     assert elbow.volts_per_rad * math.radians(250.0) == pytest.approx(5.0)
+    # It expects an external watchdog relay on a heartbeat line, and says so at the start.
+    heartbeat = rig.rig_file.nidaqmx.heartbeat
+    assert heartbeat is not None and (heartbeat.line, heartbeat.relay_timeout_s) == ("port0/line1", 0.05)
+    g = rig.guarantees()
+    assert g.hardware_watchdog_s == 0.05
+    assert (
+        "Dev1/port0/line1 cuts the actuator driver's power 50 ms after the host's last command"
+        in g.host_stall
+    )
 
 
 # -- reads ------------------------------------------------------------------------------
@@ -241,9 +274,59 @@ def test_a_failed_read_is_a_hardware_error(tmp_path: Path, tasks: FakeTasks) -> 
     rig = make_rig(tmp_path)
     with rig:
         tasks.of("ai").read.side_effect = OSError("USB device\nwas removed")
-        with pytest.raises(HardwareError, match=r"^nidaqmx: read failed: USB device was removed$"):
+        with pytest.raises(HardwareError, match=r"^nidaqmx: read failed: USB device was removed$") as info:
             rig.read()
+        assert not isinstance(info.value, RigFault)  # not a DAQmx error that says the board is gone
     assert tasks.ao_values()[-1] == 0.0
+
+
+def _daq_error(name: str, where: str = "") -> DaqError:
+    """The error DAQmx raises: a DaqReadError from a read, a DaqWriteError from a write."""
+    code = getattr(DAQmxErrors, name).value
+    message = f"DAQmx says {name.lower()}.\nMore text from the driver."
+    if where == "read":
+        return DaqReadError(message, code, 0, task_name="_unnamedTask<0>")
+    if where == "write":
+        return DaqWriteError(message, code, 0, task_name="_unnamedTask<0>")
+    return DaqError(message, code, task_name="_unnamedTask<0>")
+
+
+def test_every_link_lost_error_is_a_daqmx_error_of_this_nidaqmx() -> None:
+    assert all(hasattr(DAQmxErrors, name) for name in LINK_LOST_ERRORS)
+
+
+@pytest.mark.parametrize(
+    ("where", "name"),
+    [
+        ("ai", "PAL_TRANSFER_ABORTED"),  # the USB cable pulled mid-transfer
+        ("ai", "SAMPLES_NOT_YET_AVAILABLE"),  # an on-demand read that timed out
+        ("di", "DEVICE_REMOVED"),
+        ("ao", "PAL_TRANSFER_TIMED_OUT"),
+        ("ao", "DEV_CANNOT_BE_ACCESSED"),
+    ],
+)
+def test_a_board_that_is_gone_is_a_lost_link(tmp_path: Path, tasks: FakeTasks, where: str, name: str) -> None:
+    what = "write" if where == "ao" else "read"
+    with make_rig(tmp_path) as rig:
+        getattr(tasks.of(where), what).side_effect = _daq_error(name, what)
+        with pytest.raises(LinkLost) as info:
+            rig.write(3.0) if where == "ao" else rig.read()
+    code = getattr(DAQmxErrors, name).value
+    message = str(info.value)
+    assert message.startswith(
+        f"nidaqmx: {what} failed, the board no longer answers (DAQmx error {code} {name};"
+    )
+    assert "\n" not in message and info.value.kind == "link"
+
+
+def test_other_daqmx_errors_stay_hardware_errors(tmp_path: Path, tasks: FakeTasks) -> None:
+    with make_rig(tmp_path) as rig:
+        tasks.of("ai").read.side_effect = _daq_error("INVALID_TIMEOUT_VAL", "read")
+        with pytest.raises(
+            HardwareError, match=r"^nidaqmx: read failed: DAQmx says invalid_timeout_val"
+        ) as info:
+            rig.read()
+        assert not isinstance(info.value, RigFault)
 
 
 # -- writes -----------------------------------------------------------------------------
@@ -344,17 +427,33 @@ def test_a_failed_setup_closes_what_it_opened(tmp_path: Path, tasks: FakeTasks) 
     ("active_low", "line", "estop"),
     [("true", False, True), ("true", True, False), ("false", True, True), ("false", False, False)],
 )
-def test_the_estop_line_is_reported(
+def test_the_estop_line_ends_the_run(
     tmp_path: Path, tasks: FakeTasks, active_low: str, line: bool, estop: bool
 ) -> None:
-    with make_rig(tmp_path, active_low=active_low) as rig:
-        tasks.of("ai").read.return_value = 2.5
-        tasks.of("di").read.return_value = line
-        reading = rig.read()
-        assert rig.estop_active is estop
-        assert reading.values[M_THETA] == pytest.approx(0.0)  # the reading still comes back
-        rig.write(6.0)
-        assert tasks.ao_values()[-1] == pytest.approx(0.0 if estop else 5.0)
+    rig = make_rig(tmp_path, active_low=active_low)
+    rig.configure()
+    tasks.of("di").read.return_value = active_low == "true"  # released
+    rig.activate()
+    tasks.of("ai").read.return_value = 2.5
+    rig.write(6.0)
+    tasks.of("di").read.return_value = line
+    if estop:
+        with pytest.raises(EStopPressed) as info:
+            rig.read()
+        assert str(info.value) == (
+            "nidaqmx: e-stop on Dev1/port0/line0 pressed (or its loop open): the output is at 0 V "
+            "and stays there until a new session (releasing it does not restart the actuator)"
+        )
+        assert info.value.kind == "estop"
+    else:
+        assert rig.read().values[M_THETA] == pytest.approx(0.0)
+    assert rig.estop_active is estop
+    # Zeroed by the read that saw it, before it raised.
+    assert tasks.ao_values()[-1] == pytest.approx(0.0 if estop else 5.0)
+    rig.write(6.0)
+    assert tasks.ao_values()[-1] == pytest.approx(0.0 if estop else 5.0)
+    rig.close()
+    _assert_safe_and_closed(tasks)
 
 
 def test_an_estop_latches_until_a_new_session(tmp_path: Path, tasks: FakeTasks) -> None:
@@ -362,13 +461,171 @@ def test_an_estop_latches_until_a_new_session(tmp_path: Path, tasks: FakeTasks) 
         tasks.of("ai").read.return_value = 2.5
         rig.write(6.0)
         tasks.of("di").read.return_value = False  # pressed (or a cut wire)
-        rig.read()
-        assert tasks.ao_values()[-1] == 0.0  # zeroed at the read, not at the next write
+        with pytest.raises(EStopPressed):
+            rig.read()
         tasks.of("di").read.return_value = True  # released
-        rig.read()
+        with pytest.raises(EStopPressed, match="pressed earlier in this session"):
+            rig.read()
         assert (rig.estop_active, rig.estop_latched) == (False, True)
         rig.write(6.0)
         assert tasks.ao_values()[-1] == 0.0
+    # A new session (a new backend) starts clear.
+    tasks.made.clear()
+    with make_rig(tmp_path) as rig:
+        tasks.of("ai").read.return_value = 2.5
+        tasks.of("di").read.return_value = True
+        rig.read()
+        rig.write(6.0)
+        assert tasks.ao_values()[-1] == pytest.approx(5.0)
+
+
+def test_an_estop_pressed_before_activation_is_read_and_refuses_to_arm(
+    tmp_path: Path, tasks: FakeTasks
+) -> None:
+    rig = make_rig(tmp_path)
+    rig.configure()
+    tasks.of("ai").read.return_value = 2.5
+    tasks.of("di").read.return_value = False
+    # Inactive: the reading comes back (``hamlab rig zero`` with the e-stop pressed) ...
+    assert rig.read().values[M_THETA] == pytest.approx(0.0) and rig.estop_latched
+    # ... and activation is refused, whatever the line now says.
+    tasks.of("di").read.return_value = True
+    with pytest.raises(
+        EStopPressed, match="e-stop on Dev1/port0/line0 pressed earlier in this session: the rig cannot"
+    ):
+        rig.activate()
+    assert rig.state == "inactive"
+    rig.close()
+    _assert_safe_and_closed(tasks)
+
+
+def test_activation_reads_the_estop_line(tmp_path: Path, tasks: FakeTasks) -> None:
+    rig = make_rig(tmp_path)
+    rig.configure()
+    tasks.of("di").read.return_value = False
+    with pytest.raises(EStopPressed, match="pressed \\(or its loop open\\): the rig cannot be activated"):
+        rig.activate()
+    rig.close()
+    assert tasks.ao_values() and set(tasks.ao_values()) == {0.0}
+
+
+# -- the heartbeat and what the rig promises -------------------------------------------------
+def test_the_heartbeat_toggles_at_every_write_and_stops_low(tmp_path: Path, tasks: FakeTasks) -> None:
+    rig = make_rig(tmp_path, heartbeat_s=0.05)
+    rig.configure()
+    assert len(tasks.made) == 4
+    do = tasks.of("do")
+    do.do_channels.add_do_chan.assert_called_once_with(
+        "Dev1/port0/line1", name_to_assign_to_lines="heartbeat", line_grouping=LineGrouping.CHAN_PER_LINE
+    )
+    do.start.assert_called_once_with()
+    assert tasks.heartbeat() == [False]  # configure's safe command: low, the relay open
+    rig.activate()
+    for _ in range(3):
+        rig.write(3.0)
+    assert tasks.heartbeat() == [False, True, False, True]
+    do.write.assert_called_with(True, timeout=mock.ANY)
+    rig.safe()  # a trip: 0 V and the heartbeat stopped low, so the relay drops
+    assert tasks.ao_values()[-1] == 0.0 and tasks.heartbeat()[-1] is False
+    rig.write(3.0)
+    assert tasks.heartbeat()[-1] is True  # commanding again beats again
+    rig.close()
+    assert tasks.heartbeat()[-1] is False and not rig.heartbeat_level
+    _assert_safe_and_closed(tasks)
+
+
+def test_the_heartbeat_stops_with_an_estop_and_with_a_failed_write(tmp_path: Path, tasks: FakeTasks) -> None:
+    with make_rig(tmp_path, heartbeat_s=0.05) as rig:
+        tasks.of("ai").read.return_value = 2.5
+        rig.write(3.0)
+        beats = len(tasks.heartbeat())
+        tasks.of("ao").write.side_effect = OSError("device gone")
+        with pytest.raises(HardwareError, match="nidaqmx: write failed: device gone"):
+            rig.write(3.0)
+        assert len(tasks.heartbeat()) == beats  # no beat for a command that did not go out
+        tasks.of("ao").write.side_effect = None
+        tasks.of("di").read.return_value = False
+        with pytest.raises(EStopPressed):
+            rig.read()
+        rig.write(3.0)
+        rig.write(3.0)
+        assert tasks.heartbeat()[beats:] == [False, False, False]  # the e-stop's safe(), then two writes
+
+
+def test_a_failed_heartbeat_write_is_an_error(tmp_path: Path, tasks: FakeTasks) -> None:
+    with make_rig(tmp_path, heartbeat_s=0.05) as rig:
+        tasks.of("do").write.side_effect = _daq_error("PAL_TRANSFER_ABORTED", "write")
+        with pytest.raises(LinkLost, match=r"^nidaqmx: heartbeat write failed, the board no longer answers"):
+            rig.write(3.0)
+
+
+def test_guarantees_say_what_stops_the_actuator_when_the_host_dies(tmp_path: Path, tasks: FakeTasks) -> None:
+    bare = make_rig(tmp_path, estop=False).guarantees()
+    assert bare.hardware_watchdog_s is None
+    assert bare.host_stall.startswith(
+        "NOTHING stops the actuator if the host dies: the USB-6221's analog output"
+    )
+    assert bare.estop.startswith("not wired to the DAQ")
+    relay = NiDaqRig(
+        load_rig_file(write_rig(tmp_path, rig_text(heartbeat_s=0.08), "relay.toml"))
+    ).guarantees()
+    assert relay.hardware_watchdog_s == 0.08
+    assert "heartbeat line Dev1/port0/line1 cuts the actuator driver's power 80 ms after" in relay.host_stall
+    assert relay.estop.startswith("observed by the host on Dev1/port0/line0")
+    assert "heartbeat stopped low" in relay.safe_stop
+    assert relay.to_dict()["hardware_watchdog_s"] == 0.08
+
+
+# -- the pre-flight (hamlab rig check) ----------------------------------------------------------
+def _wired(tasks: FakeTasks, *, estop_line: bool = True) -> None:
+    """Every task made from now reads 2.5 V (the elbow at mid) and ``estop_line`` (True:
+    a closed e-stop loop, released)."""
+    made = tasks.__call__
+
+    def make(*args: Any, **kwargs: Any) -> Any:
+        task = made(*args, **kwargs)
+        task.read.return_value = 2.5 if len(tasks.made) == 1 else estop_line  # the AI task is made first
+        return task
+
+    nidaqmx.Task.side_effect = make  # type: ignore[attr-defined]
+
+
+def test_rig_check_keeps_the_heartbeat_beating_until_the_end(
+    tasks: FakeTasks, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hamlab.cli import main
+
+    _wired(tasks)
+    argv = ["rig", "check", "--backend", "nidaqmx", "--rate", "100", "--controller", "pid", "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] is True
+    rate = next(c for c in out["checks"] if c["check"].startswith("loop rate"))
+    assert rate["check"] == "loop rate 100 Hz can be held"
+    assert rate["detail"].startswith("200 samples of read + estimate + pid + write: p50 ")
+    assert out["guarantees"]["hardware_watchdog_s"] == 0.05  # the shipped rig file's relay
+    # The relay stays closed through the checks: the line toggles at every write and goes
+    # low only at the end (configure's safe command, then the closing ones).
+    beats = tasks.heartbeat()
+    assert beats[0] is False  # configure's safe command
+    first_repeat = next(i for i in range(1, len(beats)) if beats[i] == beats[i - 1])
+    assert first_repeat > 200  # hundreds of edges, then the stop
+    last_beat = max(i for i, level in enumerate(beats) if level)
+    assert last_beat < len(beats) - 1 and not any(beats[last_beat + 1 :])
+    assert set(tasks.ao_values()) == {0.0}  # the pre-flight writes the safe command only
+
+
+def test_rig_check_with_the_estop_pressed_fails_naming_it(
+    tasks: FakeTasks, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hamlab.cli import main
+
+    _wired(tasks, estop_line=False)  # pressed, or its loop cut
+    assert main(["rig", "check", "--backend", "nidaqmx"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL no rig fault during the checks: estop: nidaqmx: e-stop on Dev1/port0/line0 pressed" in out
+    assert "if the host stalls: the external watchdog relay on the heartbeat line Dev1/port0/line1" in out
+    assert set(tasks.ao_values()) == {0.0} and set(tasks.heartbeat()) == {False}
 
 
 # -- rig files ------------------------------------------------------------------------------
@@ -391,6 +648,20 @@ def test_an_estop_latches_until_a_new_session(tmp_path: Path, tasks: FakeTasks) 
             "rod and triceps_pressure both use ai9",
         ),
         (rig_text().replace('"ao0"', '"dac0"'), "an analog output is 'ao<N>'"),
+        (
+            rig_text(heartbeat_s=0.01),
+            "nidaqmx.heartbeat.relay_timeout_s = 0.01 s must be at least 3 sample periods (0.015 s at "
+            "rate_hz = 200)",
+        ),
+        (rig_text(heartbeat_s=2.0), "field 'nidaqmx.heartbeat.relay_timeout_s' = 2.0 is invalid"),
+        (
+            rig_text(heartbeat_s=0.05).replace('line = "port0/line1"', 'line = "port0/line0"'),
+            "estop.line and heartbeat.line both use port0/line0",
+        ),
+        (
+            rig_text(heartbeat_s=0.05).replace('line = "port0/line1"', 'line = "PFI1"'),
+            "field 'nidaqmx.heartbeat.line' = 'PFI1' is invalid: a digital line is 'port<N>/line<M>'",
+        ),
         (rig_text().replace("rate_hz = 200.0", "rate_hz = 200"), None),  # an integer rate is fine
     ],
 )
@@ -468,6 +739,14 @@ def test_rig_wiring_json_is_one_object(tmp_path: Path, monkeypatch: pytest.Monke
     ]
     assert plan["actuator"]["command_limits_v"] == pytest.approx([-12.0, 12.0])
     assert plan["estop"] == {"physical_channel": "Dev1/port0/line0", "active_low": True}
+    assert plan["heartbeat"] is None
+
+
+def test_the_wiring_plan_names_the_heartbeat(tmp_path: Path) -> None:
+    plan = load_rig_file(write_rig(tmp_path, rig_text(heartbeat_s=0.05))).wiring_plan()
+    heartbeat = plan["heartbeat"]
+    assert isinstance(heartbeat, dict)
+    assert (heartbeat["physical_channel"], heartbeat["relay_timeout_s"]) == ("Dev1/port0/line1", 0.05)
 
 
 def test_rig_wiring_text_shows_the_plan_in_degrees() -> None:

@@ -1,6 +1,7 @@
 """The microcontroller backend behind the Rig interface, against the emulator over a pty:
-SI readings, commands that move the rod, the safe state on every exit path, and the
-board's own trips (watchdog, e-stop, angle limit) surfacing as SafetyTrip.
+SI readings, commands that move the rod, the safe state on every exit path, the board's
+own trips (watchdog, e-stop, angle limit) surfacing as DeviceFault (a SafetyTrip), a lost
+board as LinkLost, and what the board promises when the host dies.
 
 Real time is involved: bounds on the board's timing are checked in device time (the
 telemetry's time_us), host-side bounds are loose, so a loaded machine does not fail them.
@@ -17,7 +18,7 @@ import pytest
 
 from hamlab import load_preset
 from hamlab.control.signals import M_OMEGA, M_PB, M_PT, M_ROD, M_THETA
-from hamlab.errors import ConfigError, HardwareError, SafetyTrip
+from hamlab.errors import ConfigError, DeviceFault, HardwareError, LinkLost, SafetyTrip
 from hamlab.params import RigParams
 from hamlab.rig import protocol as P  # noqa: N812 (the protocol namespace, short)
 from hamlab.rig import serial_link
@@ -66,6 +67,22 @@ def test_the_backend_declares_the_twin_in_volts(rig: RigParams) -> None:
     assert r.input_limits == (-12.0, 12.0) and r.rate_hz == 200.0
     assert r.measured == ("theta_rad", "rod_position_m", "biceps_pressure_pa", "triceps_pressure_pa")
     assert r.safe_command() == 0.0 and r.state == "unconfigured"
+
+
+@pytest.mark.parametrize(
+    ("rate", "watchdog_ms", "expected_s"), [(200, 50, 0.055), (1000, 50, 0.051), (500, 20, 0.022)]
+)
+def test_the_boards_watchdog_is_what_stops_a_dead_host(
+    rig: RigParams, rate: int, watchdog_ms: int, expected_s: float
+) -> None:
+    g = SerialRig("/dev/null", rig, rate_hz=rate, watchdog_ms=watchdog_ms).guarantees()
+    # The firmware trips at the first sample more than watchdog_ms after the last command.
+    assert g.hardware_watchdog_s == expected_s
+    assert g.host_stall.startswith(
+        f"the board's command watchdog (firmware) zeroes the output and disarms when no command has "
+        f"arrived for {watchdog_ms} ms: at most {watchdog_ms} ms + one {1000 / rate:g} ms sample"
+    )
+    assert g.estop.startswith("wired to the board") and "DISARM" in g.safe_stop
 
 
 def test_safety_limits_become_the_last_counts_inside_them(rig: RigParams) -> None:
@@ -212,7 +229,9 @@ def test_a_silent_host_is_stopped_by_the_boards_watchdog(emulator: Emulator, rig
         r.write(3.0)  # the last command
         t_last = time.monotonic()
         frames: list[Telemetry] = []
-        with pytest.raises(SafetyTrip, match=r"WATCHDOG \(no command within the watchdog \(50 ms\)\)"):
+        with pytest.raises(
+            DeviceFault, match=r"WATCHDOG \(no command within the watchdog \(50 ms\)\)"
+        ) as info:
             while time.monotonic() - t_last < 2.0:
                 try:
                     r.read()
@@ -222,6 +241,8 @@ def test_a_silent_host_is_stopped_by_the_boards_watchdog(emulator: Emulator, rig
         t_trip = time.monotonic()
         assert emulator.snapshot().output_q15 == 0
         assert r.device_faults == ("WATCHDOG",)
+        # The declared fault: the runner trips on its kind; `except SafetyTrip` still catches it.
+        assert info.value.kind == "device" and isinstance(info.value, SafetyTrip)
     trip = frames[-1]
     assert trip.output == 0 and trip.faults == Fault.WATCHDOG
     # The first sample after the last command arrived is the last change of its sequence.
@@ -242,7 +263,7 @@ def test_the_estop_trips_the_board_and_blocks_arming(emulator: Emulator, rig: Ri
     with _serial_rig(emulator, rig) as r:
         _drive(r, 3.0, 0.05)
         emulator.estop = True
-        with pytest.raises(SafetyTrip, match="ESTOP"):
+        with pytest.raises(DeviceFault, match="ESTOP"):
             _drive(r, 3.0, 0.5)
         assert r.device_faults == ("ESTOP",) and emulator.snapshot().output_q15 == 0
     # Re-arming is refused while the e-stop is open, and the failed entry still closes.
@@ -260,7 +281,7 @@ def test_the_estop_trips_the_board_and_blocks_arming(emulator: Emulator, rig: Ri
 def test_the_boards_angle_limit_comes_from_the_preset(emulator: Emulator) -> None:
     params = load_preset("thesis", safety={"angle_max_rad": 0.05})
     with _serial_rig(emulator, params) as r:
-        with pytest.raises(SafetyTrip, match="ANGLE_HIGH"):
+        with pytest.raises(DeviceFault, match="ANGLE_HIGH"):
             _drive(r, 12.0, 1.5)
         assert r.device_faults == ("ANGLE_HIGH",) and r.last_telemetry is not None
         theta = SensorScaling.from_params(params).counts_to_angle_rad(r.last_telemetry.adc[0])
@@ -291,7 +312,7 @@ def test_a_stalled_board_is_a_hardware_error_naming_the_silence(emulator: Emulat
         emulator._stop.set()
         assert emulator._thread is not None
         emulator._thread.join(timeout=2.0)
-        with pytest.raises(HardwareError, match="no telemetry for 15 ms"):
+        with pytest.raises(LinkLost, match="no telemetry for 15 ms"):
             for _ in range(50):
                 r.write(0.0)
                 r.read()
@@ -306,7 +327,7 @@ def test_a_vanished_board_is_a_hardware_error_and_the_exit_does_not_raise(
     with r:
         _drive(r, 0.0, 0.05)
         emulator.stop()
-        with pytest.raises(HardwareError, match="serial"):
+        with pytest.raises(LinkLost, match="serial"):
             for _ in range(50):
                 r.write(0.0)
                 r.read()

@@ -116,7 +116,9 @@ def test_the_thesis_plant_refuses_to_hold_a_last_command_that_drives_it_to_the_s
     assert np.max(np.abs(rows[after, 1])) < math.radians(25.0)
 
 
-@pytest.mark.parametrize(("drive_v", "drive_s"), [(6.0, 0.1), (12.0, 0.1), (12.0, 0.3), (-12.0, 0.1), (-6.0, 0.3)])
+@pytest.mark.parametrize(
+    ("drive_v", "drive_s"), [(6.0, 0.1), (12.0, 0.1), (12.0, 0.3), (-12.0, 0.1), (-6.0, 0.3)]
+)
 def test_the_twins_stop_does_not_squeeze_a_line_past_its_rating(drive_v: float, drive_s: float) -> None:
     """Category 1 (pressure-aware): an arm set moving fast by a full command, then
     stopped. At 0 V (category 0) the arm's momentum squeezes its line above the rating
@@ -125,7 +127,12 @@ def test_the_twins_stop_does_not_squeeze_a_line_past_its_rating(drive_v: float, 
     relief pressure by a little), so every line stays under the rating."""
     plant = TwinPlant(RIG)
     lim = il.pack_limits(
-        RIG.safety, input_limits=plant.input_limits, requires=(), plant_kind="twin", params=RIG, sample_period_s=T
+        RIG.safety,
+        input_limits=plant.input_limits,
+        requires=(),
+        plant_kind="twin",
+        params=RIG,
+        sample_period_s=T,
     )
 
     def after_stop(law: str) -> tuple[float, float]:

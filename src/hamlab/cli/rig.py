@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PRESET_OPTION, dump_json
+from hamlab.cli._common import CONTROLLER_CHOICE, JSON_OPTION, PRESET_OPTION, dump_json, usage_error
 from hamlab.cli.rig_wiring import wiring
 
 
@@ -69,7 +69,8 @@ _RIG_FILE = click.option(
     default="thesis-usb6221",
     show_default=True,
     metavar="NAME|RIG.toml",
-    help="The wiring: the NI channels (nidaqmx backend) or the serial link (serial backend).",
+    help="The wiring: the NI channels (nidaqmx backend) or the serial link (serial backend); "
+    "the sim and serial:PORT backends read none.",
 )
 _SIM_PLANT = click.option(
     "--plant",
@@ -137,6 +138,7 @@ class RigFactory:
     ) -> RigFactory:
         ctx = click.get_current_context(silent=True)
         sets: tuple[dict[str, Any], list[str]] = ctx.meta.get("hamlab.set", ({}, [])) if ctx else ({}, [])
+        _refuse_unread_rig_file(backend, rig_file)  # here, where the command's options are known
         return cls(backend, rig_file, preset, plant, rate_hz, sets)
 
     def __call__(self) -> Any:
@@ -144,6 +146,51 @@ class RigFactory:
         ctx.meta["hamlab.set"] = self.set_fields
         with ctx:  # load_rig reads the --set fields from the current context
             return _make_rig(self.backend, self.rig_file, self.preset, self.plant, rate_hz=self.rate_hz)
+
+
+def _refuse_unread_rig_file(backend: str, rig_file: str) -> None:
+    """A ``--rig-file`` given to a backend that reads none is a usage error (exit 2).
+
+    The sim backend simulates the preset's rig and ``serial:PORT`` takes its port from the
+    flag, so a rig file given with them (a typo, a missing file, one meant for the
+    hardware) would otherwise be ignored without a word. The flag's default is not refused:
+    only a value the user gave (the current command's context says which).
+    """
+    from click.core import ParameterSource
+
+    from hamlab.params.base import short
+
+    ctx = click.get_current_context(silent=True)
+    if ctx is None or ctx.get_parameter_source("rig_file") not in (
+        ParameterSource.COMMANDLINE,
+        ParameterSource.ENVIRONMENT,
+    ):
+        return
+    if backend == "sim":
+        why = "the sim backend reads no rig file (it simulates the --preset's rig)"
+        fix = "--backend nidaqmx or serial to run the hardware it wires"
+    elif backend.startswith("serial:"):
+        why = f"--backend {short(backend)} reads no rig file (the port is in the flag)"
+        fix = "--backend serial to take the port from the rig file"
+    else:
+        return
+    raise usage_error("--rig-file", f"{short(rig_file)}: {why}; drop --rig-file, or give {fix}")
+
+
+def _check_fault_times(faults: tuple[str, ...], duration_s: float, source: str) -> None:
+    """A fault timed at or after the run's end would never fire: a usage error (exit 2)
+    naming ``--fault``, the value and the run's duration (``source`` says where it is from)."""
+    from hamlab.params.base import short
+    from hamlab.rig.simulated import Fault
+
+    for text in faults:
+        fault = Fault.parse(text)  # a malformed one is a ConfigError naming --fault (exit 1)
+        if fault.t_s >= duration_s:
+            raise usage_error(
+                "--fault",
+                f"{short(text)}: starts {fault.t_s:g} s into a run of {duration_s:g} s ({source}), so it "
+                f"would never fire; give a time below {duration_s:g} s",
+            )
 
 
 def _make_rig(
@@ -158,6 +205,7 @@ def _make_rig(
     from hamlab.cli._common import load_rig as load_preset  # the preset with --set
     from hamlab.errors import ConfigError
 
+    _refuse_unread_rig_file(backend, rig_file)
     if faults and backend != "sim":
         raise click.BadParameter("faults are injected on the sim backend only", param_hint="'--fault'")
     if backend == "sim":
@@ -275,6 +323,9 @@ def run_cmd(
             f"{proto.name!r} is a sweep; a rig run takes one reference", param_hint="PROTOCOL"
         )
     label, reference = runs[0]
+    run_s = duration if duration is not None else proto.duration_s
+    if backend == "sim":  # elsewhere faults are refused by _make_rig
+        _check_fault_times(faults, run_s, "--duration" if duration is not None else f"protocol {proto.name}")
     the_rig = _make_rig(backend, rig_file, preset, plant, faults, rate)
     if out is None:
         out = Path("runs") / f"rig-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S%f')}"
@@ -292,12 +343,12 @@ def run_cmd(
             the_rig,
             ctrl,
             reference,
-            duration_s=duration if duration is not None else proto.duration_s,
+            duration_s=run_s,
             rate_hz=rate,
             out=out,
             start_document=start,
             settings=runner_settings(watchdog_ms, max_missed, realtime),
-            transient_s=min(proto.transient_s, 0.5 * (duration or proto.duration_s)),
+            transient_s=min(proto.transient_s, 0.5 * run_s),
         )
         result = session.run()
     finally:
@@ -327,23 +378,56 @@ def run_cmd(
 @_RIG_FILE
 @PRESET_OPTION
 @_SIM_PLANT
+@_RATE
+@click.option(
+    "--controller",
+    type=CONTROLLER_CHOICE,
+    default=None,
+    help="Time this controller's step in the rate check too [default: the rig's I/O only].",
+)
 @JSON_OPTION
-def check_cmd(backend: str, rig_file: str, preset: str, plant: str, as_json: bool) -> None:
-    """Pre-flight checks: readings plausible and inside the limits, not frozen, and the
-    actuator answering a small test pulse in the right direction. Exits 1 if one fails."""
-    from hamlab.rig.runner import preflight
+def check_cmd(
+    backend: str,
+    rig_file: str,
+    preset: str,
+    plant: str,
+    rate: float | None,
+    controller: str | None,
+    as_json: bool,
+) -> None:
+    """Pre-flight checks: readings plausible and inside the limits, not frozen, the
+    actuator answering a small test pulse in the right direction, and the loop rate held
+    (p99 of a sample's cost at most half the period). Exits 1 if one fails."""
+    from hamlab.rig.preflight import preflight
 
-    the_rig = _make_rig(backend, rig_file, preset, plant)
-    with the_rig:
-        checks = preflight(the_rig)
+    the_rig = _make_rig(backend, rig_file, preset, plant, rate_hz=rate)
+    ctrl = None
+    if controller is not None:
+        from hamlab.control.registry import make_controller
+
+        ctrl = make_controller(controller, the_rig.params, the_rig.plant_kind)
+    the_rig.configure()  # activated by the pre-flight once its parts are warm
+    try:
+        checks = preflight(the_rig, rate_hz=rate, controller=ctrl)
+    finally:
+        the_rig.close()
+    guarantees = the_rig.guarantees()
     ok = all(passed for _, passed, _ in checks)
     if as_json:
         click.echo(
-            dump_json({"ok": ok, "checks": [{"check": c, "passed": p, "detail": d} for c, p, d in checks]})
+            dump_json(
+                {
+                    "ok": ok,
+                    "checks": [{"check": c, "passed": p, "detail": d} for c, p, d in checks],
+                    "guarantees": guarantees.to_dict(),
+                }
+            )
         )
     else:
         for c, p, d in checks:
             click.echo(f"  {'ok  ' if p else 'FAIL'} {c}: {d}")
+        for line in guarantees.lines():
+            click.echo(f"  {line}")
     if not ok:
         raise click.exceptions.Exit(1)
 

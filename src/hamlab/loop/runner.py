@@ -22,6 +22,7 @@ nominal period at the first):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -55,6 +56,29 @@ class LoopReference(Protocol):
     def at(self, t_s: float) -> FloatArray:
         """(angle, rate, acceleration) at t_s, using nothing later than t_s."""
         ...
+
+
+class LoopCheck(Protocol):
+    """A failed check: its trip code, the offending value, the limit, a detail."""
+
+    @property
+    def code(self) -> int: ...
+    @property
+    def value(self) -> float: ...
+    @property
+    def limit(self) -> float: ...
+    @property
+    def detail(self) -> str: ...
+
+
+class LoopChecks(Protocol):
+    """Checks on each reading (:class:`hamlab.loop.host_checks.HostChecks`)."""
+
+    def warm_up(self) -> None: ...
+
+    def check(
+        self, t_s: float, reading: FloatArray, last_command: float, reference: FloatArray
+    ) -> LoopCheck | None: ...
 
 
 class LoopLogger(Protocol):
@@ -113,6 +137,7 @@ def run_loop(
     stop_after_trip_s: float = 0.0,
     on_sample: Callable[[int, float], bool | None] | None = None,
     controller_errors_trip: bool = False,
+    checks: LoopChecks | None = None,
 ) -> LoopOutcome:
     """Run the loop until the clock ends (see the module docstring for each sample).
 
@@ -123,11 +148,13 @@ def run_loop(
     called after each sample; a true return ends the loop (live sources, e-stops).
     ``controller_errors_trip``: a controller that raises trips the interlocks (the
     exception is kept as :attr:`LoopOutcome.error`) and the safe stop acts, instead of
-    the exception leaving the loop.
+    the exception leaving the loop. ``checks``: the host-side checks
+    (:class:`hamlab.loop.host_checks.HostChecks`) on each reading, before the estimator; a
+    failed check latches its trip (the first counts), as an interlock does.
     """
     nominal = controller.sample_period_s
     # Compile (or load) every numba part before the first sample, not during it.
-    for part in (controller, estimator, interlocks):
+    for part in (controller, estimator, interlocks, checks):
         warm = getattr(part, "warm_up", None)
         if warm is not None:
             warm()
@@ -136,6 +163,8 @@ def run_loop(
     t = math.nan
     stopped_by = "clock"
     error: Exception | None = None
+    detail = ""
+    last_written = math.nan
     failed = getattr(io, "failed", None)
     for item in clock:
         if isinstance(item, tuple):  # a virtual clock knows its intervals exactly
@@ -146,8 +175,13 @@ def run_loop(
         reading = io.read(t)
         if reading.shape != (N_SIGNALS,):
             raise ConfigError(f"io.read() returned shape {reading.shape}, expected ({N_SIGNALS},)")
-        measurement = estimator.estimate(reading, dt)
         ref = reference.at(t)
+        if checks is not None and not interlocks.tripped:
+            found = checks.check(t, reading, last_written, ref)
+            if found is not None:
+                interlocks.trip_external(t, found.code, found.value, found.limit)
+                detail = detail or found.detail
+        measurement = estimator.estimate(reading, dt)
         if interlocks.check_measurement(measurement, t) == 0:
             if controller_errors_trip:
                 try:
@@ -162,6 +196,7 @@ def run_loop(
             command = math.nan
         written = interlocks.command_out(command, measurement, t, dt)
         io.write(written)
+        last_written = written
         if logger is not None:
             logger.log(k, t, reading, measurement, ref, command, written, interlocks.tripped)
         k += 1
@@ -175,4 +210,7 @@ def run_loop(
     else:
         if failed is not None and bool(getattr(io, "failed", False)):
             stopped_by = "plant"
-    return LoopOutcome(samples=k, trip=interlocks.event(), last_t_s=t, stopped_by=stopped_by, error=error)
+    trip = interlocks.event()
+    if trip is not None and detail:
+        trip = dataclasses.replace(trip, detail=detail)
+    return LoopOutcome(samples=k, trip=trip, last_t_s=t, stopped_by=stopped_by, error=error)

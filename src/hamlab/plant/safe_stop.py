@@ -34,7 +34,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import numpy.typing as npt
+
 from hamlab._jit import inline_jit
+
+FloatArray = npt.NDArray[np.float64]
 
 #: Slots of the interlocks' limits vector (after its own 18).
 L_STOP_S = 18  # the controlled phase of a category-1 stop (s)
@@ -78,31 +83,31 @@ CATEGORY = {
 
 
 @inline_jit
-def begin(lim, ist, dt):  # type: ignore[no-untyped-def]
+def begin(lim: FloatArray, ist: FloatArray, dt: float) -> bool:
     """Advance the stop's clock; True at its first sample."""
     first = ist[I_STOP_T] != ist[I_STOP_T]
     ist[I_STOP_T] = 0.0 if first else ist[I_STOP_T] + dt
-    return first
+    return bool(first)
 
 
 @inline_jit
-def clip_input(lim, u):  # type: ignore[no-untyped-def]
-    return min(max(u, lim[L_STOP_UMIN]), lim[L_STOP_UMAX])
+def clip_input(lim: FloatArray, u: float) -> float:
+    return float(min(max(u, lim[L_STOP_UMIN]), lim[L_STOP_UMAX]))
 
 
 @inline_jit
-def preset_choice(lim, ist, u_prev, have_prev):  # type: ignore[no-untyped-def]
+def preset_choice(lim: FloatArray, ist: FloatArray, u_prev: float, have_prev: float) -> float:
     """A preset's explicit ``safe_state`` ("zero" or "hold-last"), or NaN for the plant's own."""
     mode = lim[L_STOP_MODE]
     if mode == STOP_ZERO:
         return clip_input(lim, 0.0)
     if mode == STOP_HOLD_LAST:
-        return u_prev if have_prev != 0.0 else clip_input(lim, 0.0)
+        return float(u_prev) if have_prev != 0.0 else clip_input(lim, 0.0)
     return math.nan
 
 
 @inline_jit
-def pressure_terms(lim, ist, pb, pt, dt):  # type: ignore[no-untyped-def]
+def pressure_terms(lim: FloatArray, ist: FloatArray, pb: float, pt: float, dt: float) -> tuple[float, float]:
     """(damper, relief) commands from the measured line pressures: the damper gives way to a
     rising pressure difference during the controlled phase; the relief lowers a line above
     the relief pressure at any time. Unmeasured pressures (NaN) give 0."""

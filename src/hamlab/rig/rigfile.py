@@ -2,10 +2,11 @@
 
 A preset (:mod:`hamlab.params.presets`) says what the rig *is* physically; a rig file says
 how the host *reaches* it: the backend, the DAQ device, each sensor's channel and
-calibration, the actuator's output and the e-stop line. It is a small TOML file validated
-like a preset (frozen, strict, no unknown keys; every error is one line naming the file,
-the field, the value and the rule). Built-in rig files live in ``hamlab/rig/rigs/`` and
-are loaded by name (``thesis-usb6221``).
+calibration, the actuator's output, the e-stop line and the heartbeat line that feeds an
+external watchdog relay. It is a small TOML file validated like a preset (frozen, strict,
+no unknown keys; every error is one line naming the file, the field, the value and the
+rule). Built-in rig files live in ``hamlab/rig/rigs/`` and are loaded by name
+(``thesis-usb6221``).
 
 Volts are the DAQ's terminal volts; everything the loop sees is SI:
 
@@ -42,10 +43,12 @@ from hamlab.params.models import RigParams
 __all__ = [
     "AI_LIMIT_V",
     "AO_LIMIT_V",
+    "HEARTBEAT_MIN_PERIODS",
     "ActuatorOutput",
     "AiChannel",
     "ElbowChannel",
     "EstopInput",
+    "HeartbeatOutput",
     "NiDaqmxWiring",
     "PressureChannel",
     "RigFile",
@@ -61,6 +64,10 @@ AI_LIMIT_V = 10.0
 AO_LIMIT_V = 10.0
 _M_SERIES_AI_RANGES_V = (0.2, 1.0, 5.0, 10.0)
 _AI_BITS = 16
+#: The shortest relay timeout a heartbeat may have, in sample periods: the line toggles once
+#: a sample, so a relay retriggered by rising edges sees one every two periods, and a third
+#: period covers a late sample (the runner's lateness before it counts a missed deadline).
+HEARTBEAT_MIN_PERIODS = 3.0
 
 
 def _pattern(regex: str, what: str) -> AfterValidator:
@@ -220,6 +227,22 @@ class EstopInput(_Params):
     active_low: bool = True
 
 
+class HeartbeatOutput(_Params):
+    """A digital output the host toggles at every write, feeding an external retriggerable
+    watchdog relay (a missing-pulse detector) in the actuator driver's supply.
+
+    The USB-6221 keeps its last AO value if the host dies; the relay is what then stops the
+    actuator: it holds the driver's power only while the line keeps toggling, and opens
+    ``relay_timeout_s`` after the last edge. The host drives the line low (and stops it) on
+    every safe command, so the relay also drops on a trip and at the session's end.
+    """
+
+    line: DiLine
+    #: The relay's missing-pulse timeout (s): the time from the last toggle to the driver's
+    #: power being cut. At least three sample periods (checked against ``rate_hz``).
+    relay_timeout_s: float = Field(gt=0.0, le=1.0)
+
+
 class NiDaqmxWiring(_Params):
     """The ``[nidaqmx]`` table: the device and every channel on it."""
 
@@ -230,9 +253,15 @@ class NiDaqmxWiring(_Params):
     triceps_pressure: PressureChannel | None = None
     actuator: ActuatorOutput
     estop: EstopInput | None = None
+    heartbeat: HeartbeatOutput | None = None
 
     @model_validator(mode="after")
     def _distinct(self) -> Self:
+        if self.estop is not None and self.heartbeat is not None and self.estop.line == self.heartbeat.line:
+            raise ValueError(
+                f"estop.line and heartbeat.line both use {self.estop.line} (the e-stop is an input, "
+                "the heartbeat an output: wire them to two lines)"
+            )
         taken: dict[str, str] = {}
         for name, ch in self.analog_inputs():
             uses = [ch.channel]
@@ -276,6 +305,18 @@ class RigFile(_Params):
     rate_hz: float = Field(default=200.0, gt=0.0, le=1000.0)
     backend: Literal["nidaqmx"] = "nidaqmx"
     nidaqmx: NiDaqmxWiring
+
+    @model_validator(mode="after")
+    def _heartbeat_outlasts_a_sample(self) -> Self:
+        hb = self.nidaqmx.heartbeat
+        if hb is not None and hb.relay_timeout_s < HEARTBEAT_MIN_PERIODS * self.period_s:
+            raise ValueError(
+                f"nidaqmx.heartbeat.relay_timeout_s = {hb.relay_timeout_s} s must be at least "
+                f"{HEARTBEAT_MIN_PERIODS:g} sample periods ({HEARTBEAT_MIN_PERIODS * self.period_s:g} s "
+                f"at rate_hz = {self.rate_hz:g}): the line toggles once a sample, so the relay would "
+                "drop while the loop runs"
+            )
+        return self
 
     @property
     def period_s(self) -> float:
@@ -349,6 +390,13 @@ class RigFile(_Params):
             "estop": None
             if w.estop is None
             else {"physical_channel": w.physical(w.estop.line), "active_low": w.estop.active_low},
+            "heartbeat": None
+            if w.heartbeat is None
+            else {
+                "physical_channel": w.physical(w.heartbeat.line),
+                "relay_timeout_s": w.heartbeat.relay_timeout_s,
+                "toggles": "once per write; low (stopped) on every safe command",
+            },
         }
 
 

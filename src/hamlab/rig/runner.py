@@ -838,69 +838,7 @@ def _realtime(requested: bool) -> tuple[str, Callable[[], None]]:
     return "; ".join(notes), restore
 
 
-def preflight(rig: Rig, *, pulse_v: float = 2.0, pulse_s: float = 0.15) -> list[tuple[str, bool, str]]:
-    """Checks before a run: readings plausible and inside the limits, not frozen, and the
-    actuator answering a small pulse in the right direction (then back). Each check is
-    (name, passed, detail). The rig must be active; it is left in its safe state."""
-    checks: list[tuple[str, bool, str]] = []
-    safety = rig.params.safety
-    readings = []
-    for _ in range(20):
-        readings.append(rig.read().values.copy())
-        time.sleep(0.002)
-    r = np.asarray(readings)
-    th = r[:, M_THETA]
-    finite = bool(np.all(np.isfinite(th)))
-    checks.append(("angle readings finite", finite, f"{np.sum(~np.isfinite(th))} of {th.size} not finite"))
-    inside = finite and bool(np.all((th > safety.angle_min_rad) & (th < safety.angle_max_rad)))
-    checks.append(
-        (
-            "angle inside the limits",
-            inside,
-            f"{math.degrees(float(np.nanmin(th))):.2f}° to {math.degrees(float(np.nanmax(th))):.2f}°",
-        )
-    )
-    if "biceps_pressure_pa" in rig.measured:
-        p = r[:, 3:5]
-        ok = bool(np.all(np.isfinite(p)) and np.all(p <= safety.max_line_pressure_pa))
-        checks.append(("line pressures plausible", ok, f"max {np.nanmax(p) / 1e6:.3f} MPa"))
-    if rig.plant_kind == "twin" and rig.input_unit == "V" and "rod_position_m" in rig.measured:
-        moves = []
-        for sign in (1.0, -1.0):
-            x0 = rig.read().values[M_ROD]
-            t_end = time.monotonic() + pulse_s
-            while time.monotonic() < t_end:
-                rig.write(sign * pulse_v)
-                time.sleep(0.002)
-            rig.safe()
-            time.sleep(0.05)
-            moves.append(rig.read().values[M_ROD] - x0)
-        ok = moves[0] > 1e-4 and moves[1] < -1e-4
-        checks.append(
-            (
-                "actuator answers a test pulse in the right direction",
-                ok,
-                f"+{pulse_v:g} V moved the rod {moves[0] * 1e3:+.2f} mm, "
-                f"−{pulse_v:g} V {moves[1] * 1e3:+.2f} mm",
-            )
-        )
-        th_after = np.asarray([rig.read().values[M_THETA] for _ in range(5)])
-        frozen = bool(np.ptp(np.concatenate([th, th_after])) == 0.0 and abs(moves[0]) > 1e-3)
-        checks.append(
-            ("angle reading not frozen", not frozen, "moved with the rod" if not frozen else "did not change")
-        )
-    rig.safe()
-    return checks
+# The pre-flight checks and zeroing live in hamlab.rig.preflight (re-exported here).
+from hamlab.rig.preflight import preflight, zero_offset_rad  # noqa: E402
 
-
-def zero_offset_rad(rig: Rig, *, samples: int = 200) -> float:
-    """The mean angle reading at rest (rad): the potentiometer's offset from the 45° mid
-    position where the rig starts. The rig must be configured."""
-    vals = []
-    for _ in range(samples):
-        vals.append(rig.read().values[M_THETA])
-        time.sleep(0.001)
-    v = np.asarray(vals)
-    if not np.all(np.isfinite(v)):
-        raise HardwareError(f"rig zero: {np.sum(~np.isfinite(v))} of {v.size} angle readings are not finite")
-    return float(np.mean(v))
+__all__ = ["RigSession", "RunnerSettings", "WallClock", "preflight", "zero_offset_rad"]

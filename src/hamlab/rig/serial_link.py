@@ -26,7 +26,7 @@ import time
 from collections import deque
 from typing import Any, Protocol
 
-from hamlab.errors import ConfigError, HardwareError
+from hamlab.errors import ConfigError, HardwareError, LinkLost
 from hamlab.rig.protocol import (
     LINK_BAUD,
     PROTOCOL_VERSION,
@@ -146,8 +146,8 @@ class SerialLink:
         self._seq = (self._seq + 1) & 0xFFFF
         try:
             self.stream.write(encode(msg, seq, version=version))
-        except OSError as exc:
-            raise HardwareError(f"serial write failed: {exc}") from None
+        except OSError as exc:  # pyserial's SerialException is one: a pulled cable, a dead port
+            raise LinkLost(f"serial write failed: {exc}") from None
         return seq
 
     def poll(self, timeout_s: float = 0.0) -> int:
@@ -156,7 +156,7 @@ class SerialLink:
         try:
             data = self.stream.read(4096, timeout_s)
         except OSError as exc:
-            raise HardwareError(f"serial read failed: {exc}") from None
+            raise LinkLost(f"serial read failed: {exc}") from None
         packets = self.decoder.feed(data)
         for p in packets:
             m = p.message

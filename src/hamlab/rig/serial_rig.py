@@ -18,12 +18,17 @@ How the lifecycle maps onto the protocol:
   must send a COMMAND at least every ``watchdog_ms``: the loop's ``write()`` each sample.
 * ``read()``: the newest telemetry frame, in SI. While active, a fault latched on the
   board (watchdog, angle or rod limit, e-stop, limit switch, hardware reset), or the board
-  no longer armed, raises :class:`SafetyTrip` naming the device's reason; no frame within
-  ``telemetry_timeout_s`` (three sample periods by default) raises :class:`HardwareError`.
+  no longer armed, raises :class:`~hamlab.errors.DeviceFault` (also a
+  :class:`~hamlab.errors.SafetyTrip`) naming the device's reason; no frame within
+  ``telemetry_timeout_s`` (three sample periods by default), or a port that fails,
+  raises :class:`~hamlab.errors.LinkLost`.
   Before ``activate()`` and after ``deactivate()`` a read returns the values and leaves
   the faults to :attr:`SerialRig.device_faults` (a fault latched in an earlier session
-  is not this run's trip; ARM clears it).
-* ``write(volts)``: COMMAND of ``volts / supply_voltage_v`` of full PWM.
+  is not this run's trip; ARM clears it). :attr:`SerialRig.read_wait_s` says how long
+  the read waited for the board's next sample (the board's clock paces the reads).
+* ``write(volts)``: COMMAND of ``volts / supply_voltage_v`` of full PWM. It also feeds the
+  board's command watchdog: a host that stops writing (dead, hung, or a loop that only
+  reads) has the output zeroed by the board (:meth:`SerialRig.guarantees` says when).
 * ``deactivate()`` / ``close()``: command 0, DISARM, close the port, on every exit path;
   a link that has died on the way out is recorded in :attr:`SerialRig.shutdown_errors`,
   never raised (the board's watchdog has already stopped the actuator).
@@ -44,9 +49,9 @@ from collections.abc import Callable
 import numpy as np
 
 from hamlab.control.signals import M_PB, M_PT, M_ROD, M_THETA, N_SIGNALS
-from hamlab.errors import ConfigError, HardwareError, SafetyTrip
+from hamlab.errors import ConfigError, DeviceFault, HardwareError, LinkLost
 from hamlab.params.models import RigParams
-from hamlab.rig.base import FloatArray, Rig, RigReading
+from hamlab.rig.base import FloatArray, Guarantees, Rig, RigReading
 from hamlab.rig.counts import ADC_MAX_COUNTS, SensorScaling
 from hamlab.rig.protocol import (
     BITS_PER_BYTE,
@@ -192,6 +197,9 @@ class SerialRig(Rig):
         self._base: Telemetry | None = None  # device counters at configure (they wrap at 2**16)
         self._frames = 0
         self._skipped = 0
+        #: How long the last read() waited for the board's next sample (s): time paced by
+        #: the board's clock, not spent working (the pre-flight's rate check leaves it out).
+        self.read_wait_s = 0.0
 
     def _config(self, rate_hz: int, watchdog_ms: int) -> Config:
         """The board's configuration: ``params.safety`` limits in ADC counts.
@@ -253,6 +261,13 @@ class SerialRig(Rig):
 
     def _activate(self) -> None:
         link = self._require_link()
+        # Decode what queued up while the host was busy between configure() and now (a
+        # second at 500 Hz is 500 frames, ~30 ms of decoding): the board's watchdog runs
+        # from the ARM, and decoding that backlog after it would starve it.
+        for _ in range(1000):  # bounded: 4 MB, however fast the board streams
+            if not link.poll(0.0):
+                break
+        link.telemetry.clear()
         link.arm()
         # Frames sampled before the ARM may carry the faults it cleared: start afresh.
         link.telemetry.clear()
@@ -267,9 +282,12 @@ class SerialRig(Rig):
     def _read(self) -> RigReading:
         link = self._require_link()
         link.poll(0.0)
+        queued = bool(link.telemetry)
+        t_wait = time.monotonic()
         t = link.read_telemetry(self.telemetry_timeout_s)
+        self.read_wait_s = 0.0 if queued else time.monotonic() - t_wait
         if t is None:
-            raise HardwareError(
+            raise LinkLost(
                 f"serial rig on {self.port}: no telemetry for {self.telemetry_timeout_s * 1e3:.0f} ms "
                 "(board unplugged, reset or hung?)"
             )
@@ -281,9 +299,9 @@ class SerialRig(Rig):
         now = time.monotonic()
         if self.state == "active":
             if t.faults:
-                raise SafetyTrip(f"serial rig: the board tripped: {self._describe_faults(t.faults)}")
+                raise DeviceFault(f"serial rig: the board tripped: {self._describe_faults(t.faults)}")
             if not t.status & Status.ARMED:
-                raise SafetyTrip("serial rig: the board is no longer armed (reset or another host's HELLO?)")
+                raise DeviceFault("serial rig: the board is no longer armed (reset or another host's HELLO?)")
         return RigReading(now, self._to_si(t))
 
     def _write(self, command: float) -> None:
@@ -321,6 +339,31 @@ class SerialRig(Rig):
     def safe_command(self) -> float:
         """0 V: the worm gear holds the load where it is."""
         return 0.0
+
+    def guarantees(self) -> Guarantees:
+        """The board's own watchdog and switch inputs (firmware/PROTOCOL.md, "Safety
+        behaviour"): the firmware trips, zeroing the output in that sample, when no
+        command has arrived for ``watchdog_ms``, so the output is zero at most
+        ``watchdog_ms`` plus one sample period after the last command arrived."""
+        c = self.config
+        period_s = c.sample_period_s
+        return Guarantees(
+            host_stall=(
+                f"the board's command watchdog (firmware) zeroes the output and disarms when no "
+                f"command has arrived for {c.watchdog_ms} ms: at most {c.watchdog_ms} ms + one "
+                f"{period_s * 1e3:g} ms sample after the last one; the AVR's hardware watchdog "
+                "(~60 ms) resets a hung firmware, which boots with the output off"
+            ),
+            hardware_watchdog_s=round(c.watchdog_ms / 1e3 + period_s, 9),  # 0.055, not 0.055000000000000004
+            estop=(
+                "wired to the board: the firmware zeroes the output and disarms in the sample it "
+                "opens, without the host, and latches ESTOP (the host ends the run on a DeviceFault)"
+            ),
+            safe_stop=(
+                "0 V commanded by the host, then DISARM; every board trip (watchdog, angle or rod "
+                "limit, e-stop, limit switch) zeroes the output in firmware"
+            ),
+        )
 
     def __enter__(self) -> SerialRig:  # typed as this class, so `as rig` sees link_stats
         super().__enter__()
