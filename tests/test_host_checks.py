@@ -168,7 +168,7 @@ def test_settings_keep_the_runner_defaults_and_validate() -> None:
     assert s.frozen_rod_travel_m == 0.001
     assert s.max_angle_rate_rad_per_s == pytest.approx(math.radians(2000.0))
     assert s.frozen_pressure_change_pa == 2.0e5
-    assert s.stall_command_fraction == 0.15
+    assert s.stall_command_fraction == 0.05
     assert s.stall_time_s == 0.2
     assert s.max_tracking_error_rad == pytest.approx(math.radians(10.0))
     assert s.max_oil_change_m3 == 0.02e-6
@@ -239,9 +239,9 @@ def test_chatter_is_not_a_stall_and_a_held_command_is() -> None:
         else:
             k, trip = trips[0]
             assert trip.code == expect
-            # 15 % of full speed over 0.2 s needs 0.2 × 0.15 / 0.25 = 0.12 s of 25 %, and
+            # 5 % of full speed over 0.2 s needs 0.2 × 0.05 / 0.25 = 0.04 s of 25 %, and
             # the motor's 20 ms lag
-            assert 0.135 <= k * 1e-3 <= 0.145
+            assert 0.055 <= k * 1e-3 <= 0.065
 
 
 def test_a_rod_at_the_end_of_its_stroke_is_not_stalled() -> None:
@@ -453,18 +453,20 @@ def test_stall_at_other_rates(controller: str, period_s: float) -> None:
 
 @pytest.mark.parametrize(
     ("controller", "expect"),
-    [("backstepping", None), ("pid", il.TRIP_ACTUATOR_STALL), ("sliding_mode", il.TRIP_ACTUATOR_STALL)],
+    [
+        ("backstepping", il.TRIP_ACTUATOR_STALL),
+        ("pid", il.TRIP_ACTUATOR_STALL),
+        ("sliding_mode", il.TRIP_ACTUATOR_STALL),
+    ],
 )
 def test_stall_on_a_held_reference_is_caught_once_the_step_asks(controller: str, expect: int | None) -> None:
     """Stalled at 0.5 s, before the step: the command asks nothing of the rod until the
-    step; then PID and sliding mode ask for more than 15 % of full speed and trip within
-    0.15 s. Twin backstepping asks for less (its rod loop follows a force target that a
-    frozen joint barely changes): the worm gear holds the joint, nothing moves, and the
-    stall is undetectable while harmless."""
+    step; then each law asks for more than 5 % of full speed and trips within 0.2 s
+    (backstepping, whose rod loop follows a force target, asks least: 0.18 s)."""
     run = _run("twin", controller, STEP, duration_s=5.0, fault="stall", fault_t_s=0.5)
     assert run.code == expect, run.trip
     if expect is not None:
-        assert 1.0 < run.t_trip <= 1.15  # measured: 0.07 and 0.10 s after the step
+        assert 1.0 < run.t_trip <= 1.2  # measured: 0.18, 0.07 and 0.10 s after the step
     else:
         assert np.ptp(run.truth) <= math.radians(0.5)
 

@@ -157,6 +157,11 @@ def test_api_run_reference_gains_estop_and_past_runs(server: PanelServer) -> Non
     assert change["after"] == {"gain": 12.5} and change["before"] == {"gain": 10.0}
     assert change["applied"] == {"gain": 12.5}  # what the loop's own controller then held
 
+    # the e-stop latches: no new run until the operator who holds control resets it
+    status, body = c.call("POST", "/api/start", {})
+    assert status == 409 and "latched" in body["error"]
+    assert c.call("POST", "/api/reset", {})[0] == 200
+
     # a second run (a sine), stopped normally: both listed with their metrics
     status, body = c.call(
         "POST", "/api/start", {"reference": {"kind": "sine", "amplitude_deg": 10, "frequency_hz": 0.5}}
@@ -306,7 +311,7 @@ def test_closing_the_panel_mid_run_leaves_the_rig_safe(tmp_path: Path, loop: str
     panel.close()
     assert not panel.running and session.last_command == 0.0
     stop = json.loads((run_dir / "stop.json").read_text())
-    assert stop["completed"] and stop["reason"] == "callback"
+    assert stop["completed"] and stop["reason"] == "operator"
     events = [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "operator-stop" and "closing" in e.get("message", "") for e in events)
 

@@ -94,7 +94,7 @@ def test_every_fault_trips_to_the_safe_state_inside_the_limits(
     d = tmp_path / "run"
     stop = json.loads((d / "stop.json").read_text())
     assert (
-        stop["completed"] and stop["reason"] in ("trip", "callback") and stop["trip"]["code"] == res.trip.code
+        stop["completed"] and stop["reason"] in ("trip", "e-stop") and stop["trip"]["code"] == res.trip.code
     )
     events = [json.loads(line) for line in (d / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "trip" and e["reason"] == res.trip.reason for e in events)
@@ -172,7 +172,7 @@ def test_estop_from_another_thread_ends_the_run_safely() -> None:
         res = s.run()
         assert rig.last_command == 0.0
     assert res.trip is not None and res.trip.code == il.TRIP_ESTOP
-    assert res.stopped_by == "callback" and res.timing["samples"] < 0.5 * 10.0 * rig.rate_hz  # ended early
+    assert res.stopped_by == "e-stop" and res.timing["samples"] < 0.5 * 10.0 * rig.rate_hz  # ended early
 
 
 def test_a_loop_that_cannot_keep_its_rate_trips() -> None:
@@ -374,7 +374,7 @@ def test_an_estop_before_the_first_sample_is_the_operators_stop() -> None:
         res = s.run()
         assert rig.last_command == 0.0
     assert res.trip is not None and res.trip.code == il.TRIP_ESTOP
-    assert res.stopped_by == "callback" and res.timing["samples"] < 10
+    assert res.stopped_by == "e-stop" and res.timing["samples"] < 10
 
 
 def test_a_failing_warm_up_leaves_the_rig_safe_and_the_process_as_it_was(tmp_path: Path) -> None:

@@ -49,8 +49,7 @@ command asks for motion; until then nothing here sees it, and what "harmless" me
   the tests). Twin backstepping asks the rod for little when the angle freezes (its
   outer law's gain is 43 N/rad): on a held step nothing moves and nothing trips.
 * twin, stalled actuator: while the command asks for less than ``stall_command_fraction``
-  of full speed, a still rod is what the worm gear does with a near-zero command (twin
-  backstepping again: on a sine tracking trips within 4 s, the joint held meanwhile).
+  of full speed, a still rod is what the worm gear does with a near-zero command.
 
 Nothing assumes a rate: every time is relative to the actual interval (the nominal period
 at the first sample). :meth:`HostChecks.warm_up` calls every numba path on scratch data.
@@ -98,9 +97,11 @@ class HostCheckSettings:
     #: closed line's pressure changes only if its muscle moves; 0.2 MPa, a tenth of the rating.
     frozen_pressure_change_pa: float = 2.0e5
     #: The signed mean of the rod speed the command asks for over ``stall_time_s``, as a
-    #: fraction of full speed, that counts as asking the rod to move: 15 % asks for 2.3 mm
-    #: in 0.2 s. The shipped laws ask for up to 36 % (PID, sliding mode) on the sine.
-    stall_command_fraction: float = 0.15
+    #: fraction of full speed, that counts as asking the rod to move: 5 % asks for 0.76 mm
+    #: in 0.2 s, which a healthy rod covers (the clean runs of the tests: no trip). Twin
+    #: backstepping asks for about 10 % on the sine, so 15 % (the former default) left its
+    #: stall to tracking, 3 s later; at 5 % it trips 0.12 s after the stall.
+    stall_command_fraction: float = 0.05
     #: The stall check's window (s): ten motor time constants, and long enough for a
     #: chattering command (sliding mode at 50 Hz is a ±12 V limit cycle of 6 Hz) to average out.
     stall_time_s: float = 0.2

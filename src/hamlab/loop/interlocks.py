@@ -207,8 +207,9 @@ def check_measurement(lim: FloatArray, st: FloatArray, m: FloatArray, t: float) 
     code, value, limit = measurement_check(lim, m[M_THETA], m[M_OMEGA], m[M_ROD], m[M_PB], m[M_PT])
     if code != 0:
         latch(st, code, t, value, limit)
-    else:
-        st[ss.I_TRUST_TH] = m[M_THETA]  # what the safe stop may trust: a reading that passed
+    else:  # what the safe stop may trust: a reading that passed, confirmed by the next
+        st[ss.I_TRUST_TH] = st[ss.I_TRUST_PENDING]
+        st[ss.I_TRUST_PENDING] = m[M_THETA]
     return code
 
 
@@ -352,6 +353,7 @@ def initial_state(lim: FloatArray) -> FloatArray:
     st[ss.I_STOP_HOLD] = np.nan
     st[ss.I_STOP_DP] = np.nan
     st[ss.I_TRUST_TH] = np.nan
+    st[ss.I_TRUST_PENDING] = np.nan
     return st
 
 

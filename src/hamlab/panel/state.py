@@ -15,13 +15,27 @@ no WebSocket open and no API call for ``gone_after_s`` (2 s). Then a running ses
 stopped safely (an e-stop whose reason is logged as a ``controller-gone`` event) and
 control is free again. Any client may press e-stop: a watcher seeing danger must not need
 permission to make the rig safe.
+
+E-stop. :meth:`Panel.estop` takes no lock and waits on nothing: it latches the panel, tells
+the loop (which writes the safe command at once) and only then records it. The e-stop
+latches, as on any machine with an emergency stop: no run starts until the client that
+holds control resets it (:meth:`Panel.reset`); a run whose loop tripped with the e-stop's
+code (a controller gone, the rig's own e-stop input) latches the same way. E-stops and
+resets go to the panel's own record, ``<out>/panel-events.jsonl``, one JSON line each.
+
+Live parameters. Only the fields of :data:`hamlab.panel.live_bounds.LIVE_BOUNDS` are
+offered and changed, each within its physically argued range. Protocols are names from
+:class:`~hamlab.panel.protocol_set.ProtocolSet`, never paths.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
+import queue
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -35,6 +49,8 @@ from hamlab.control.base import Controller
 from hamlab.control.registry import CONTROLLER_NAMES, make_controller
 from hamlab.errors import ConfigError, HamlabError
 from hamlab.loop import interlocks as il
+from hamlab.panel.live_bounds import check_live, live_fields
+from hamlab.panel.protocol_set import ProtocolSet
 from hamlab.panel.reference import RampedReference
 from hamlab.rig.base import Rig
 from hamlab.rig.isolated import ProcessSession, SessionHandle, SessionJob, ThreadSession
@@ -49,14 +65,53 @@ MAX_POINTS = 200
 READ_ONLY_FIELDS = ("sample_period_s",)
 #: Keep manual and periodic references this far inside the angle interlock.
 ANGLE_MARGIN_RAD = math.radians(5.0)
+#: How long :meth:`Panel.start` waits for the run's first sample (or its failure) before
+#: it answers: a run that fails at once (a port that cannot be opened) is an error, not a
+#: run name. A loop still warming up after this is answered as "starting".
+START_WAIT_S = 20.0
+#: The panel's own record of e-stops and resets, in the output folder.
+EVENTS_FILE = "panel-events.jsonl"
+
+log = logging.getLogger("hamlab.panel")
 
 
 class Refused(HamlabError):
-    """A request the panel refuses: ``status`` is the HTTP status (403, 409)."""
+    """A request the panel refuses: ``status`` is the HTTP status (403, 409; 500 for a run
+    that failed as it started)."""
 
     def __init__(self, status: int, message: str) -> None:
         super().__init__(message)
         self.status = status
+
+
+class _EventLog:
+    """``<out>/panel-events.jsonl``, appended by a thread of its own: whoever records an
+    event (the e-stop, on the server's loop) never waits on the disk."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._queue: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="hamlab-panel-events", daemon=True)
+        self._thread.start()
+
+    def write(self, kind: str, **data: Any) -> None:
+        now = time.time()
+        utc = datetime.fromtimestamp(now, UTC).isoformat(timespec="milliseconds")
+        self._queue.put({"event": kind, "unix_s": now, "utc": utc, **data})
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                with open(self.path, "a", encoding="utf-8") as f:
+                    f.write(json.dumps(_clean(item)) + "\n")
+            except OSError as exc:  # the record of the e-stop is lost, never the e-stop
+                log.error("cannot record %s in %s: %s", item.get("event"), self.path, exc)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join(timeout_s)
 
 
 def _num(body: dict[str, Any], name: str, default: float | None = None) -> float:
@@ -87,15 +142,19 @@ def _clean_dict(obj: dict[str, Any]) -> dict[str, Any]:
 
 
 def settings_fields(controller: Controller) -> list[dict[str, Any]]:
-    """The controller's settings as a form: name, value, type, choices, editable."""
+    """The controller's settings as a form: name, value, type, choices, editable (only the
+    live parameters of :mod:`hamlab.panel.live_bounds`, each with its ``min``, ``max`` and
+    ``range``)."""
     fields = []
     values = controller.settings.model_dump()
+    live = live_fields(controller.name, controller.output_unit)
     for name, info in type(controller.settings).model_fields.items():
         ann = info.annotation
+        bound = live.get(name)
         entry: dict[str, Any] = {
             "name": name,
             "value": values[name],
-            "editable": name not in READ_ONLY_FIELDS,
+            "editable": bound is not None and name not in READ_ONLY_FIELDS,
         }
         if get_origin(ann) is not None and str(get_origin(ann)).endswith("Literal"):
             entry["type"], entry["choices"] = "choice", list(get_args(ann))
@@ -105,6 +164,8 @@ def settings_fields(controller: Controller) -> list[dict[str, Any]]:
             entry["type"] = "number"
         else:
             entry["type"], entry["editable"] = "other", False
+        if bound is not None:
+            entry.update(min=bound.lo, max=bound.hi, range=bound.describe())
         fields.append(entry)
     return fields
 
@@ -124,14 +185,19 @@ class Panel:
         start_document: dict[str, Any] | None = None,
         now: Callable[[], float] = time.monotonic,
         loop: str = "thread",
+        protocols: str | Path | None = None,
     ) -> None:
         if loop not in ("thread", "process"):
             raise ConfigError(f"loop = {loop!r}: expected 'thread' or 'process'")
+        self.out = Path(out)
+        if self.out.exists() and not self.out.is_dir():
+            raise ConfigError(f"--out {self.out}: a file, not a folder (each run is recorded in a folder)")
+        #: The protocols ``reference.kind = "protocol"`` may name (shipped, and ``protocols``'s).
+        self.protocols = ProtocolSet(protocols)
         #: Where each run's loop runs: a thread of this process, or its own process
         #: (:mod:`hamlab.rig.isolated`; ``rig_factory`` must then be picklable).
         self.loop = loop
         self._factory = rig_factory
-        self.out = Path(out)
         self.rate_hz = rate_hz
         self.settings = settings
         self.gone_after_s = float(gone_after_s)
@@ -150,7 +216,19 @@ class Panel:
         self.reference: Reference | None = None
         self.reference_spec: dict[str, Any] = {"kind": "manual", "angle_deg": 0.0}
         self.run_dir: Path | None = None
+        #: A start between its checks and its session (the lock is not held while the rig
+        #: is configured or the loop's process told).
+        self._starting = False
+        #: The latched e-stop (who pressed it, when), until a reset.
+        self._estop: dict[str, Any] | None = None
+        #: The session whose trip the last reset acknowledged.
+        self._cleared: SessionHandle | None = None
+        self.last_reset: dict[str, Any] | None = None
+        self._events = _EventLog(self.out / EVENTS_FILE)
         self._next: ProcessSession | None = None
+        self._spare_lock = threading.Lock()
+        self._tended = False
+        self._closed = False
         if loop == "process":
             self._warm_next()
         self.owner: str | None = None
@@ -162,10 +240,10 @@ class Panel:
 
     # -- control ----------------------------------------------------------------------
     def touch(self, client: str) -> None:
-        """A call from ``client``: the controlling client is present."""
-        with self._lock:
-            if client == self.owner:
-                self._owner_seen = self._now()
+        """A call from ``client``: the controlling client is present (no lock: one
+        attribute written, and the e-stop's request passes here)."""
+        if client == self.owner:
+            self._owner_seen = self._now()
 
     def claim(self, client: str) -> None:
         """Take control if nobody holds it (or ``client`` already does); else 403."""
@@ -182,44 +260,51 @@ class Panel:
             if self.owner == client:
                 self.owner = None
 
+    # The sockets are counted on the server's loop only (its sockets and pages): no lock.
     def socket_opened(self, client: str) -> None:
-        with self._lock:
-            self._sockets[client] = self._sockets.get(client, 0) + 1
-            self.touch(client)
+        self._sockets[client] = self._sockets.get(client, 0) + 1
+        self.touch(client)
 
     def socket_closed(self, client: str) -> None:
-        with self._lock:
-            n = self._sockets.get(client, 0) - 1
-            if n > 0:
-                self._sockets[client] = n
-            else:
-                self._sockets.pop(client, None)
-            self.touch(client)  # the 2 s count from the moment the socket went away
+        n = self._sockets.get(client, 0) - 1
+        if n > 0:
+            self._sockets[client] = n
+        else:
+            self._sockets.pop(client, None)
+        self.touch(client)  # the 2 s count from the moment the socket went away
 
     def enforce_presence(self) -> bool:
         """Stop a run whose controlling client is gone (no socket, no call for 2 s).
 
-        Returns whether it acted. The server calls this on every telemetry tick."""
-        with self._lock:
-            if self.owner is None or self._sockets.get(self.owner, 0) > 0:
-                return False
-            s = self.session
-            if s is not None and self.running and s.t0 != s.t0:
-                return False  # still warming up: the 2 s count from the run's first sample
-            seen = self._owner_seen
-            if s is not None and self.running and self._now is time.monotonic:
-                seen = max(seen, s.t0)  # both on the monotonic clock (one per machine)
-            gone = self._now() - seen
-            if gone <= self.gone_after_s:
-                return False
-            self.owner = None
-            s = self.session
-            if s is not None and self.running:
-                detail = f"the controlling client was gone for {gone:.1f} s (no WebSocket, no API call)"
-                s.event("controller-gone", self._t_session(), gone_s=gone, message=detail)
-                s.trip(il.TRIP_ESTOP, detail)
-                self.gone_events += 1
-            return True
+        Returns whether it acted. The server calls this on every telemetry tick, on its
+        loop: it never waits for the lock (a start holding it is tried again next tick)."""
+        if not self._lock.acquire(blocking=False):
+            return False
+        try:
+            return self._enforce_presence()
+        finally:
+            self._lock.release()
+
+    def _enforce_presence(self) -> bool:
+        if self.owner is None or self._sockets.get(self.owner, 0) > 0 or self._starting:
+            return False  # (a start: the 2 s count from its first sample)
+        s = self.session
+        if s is not None and self.running and s.t0 != s.t0:
+            return False  # still warming up: the 2 s count from the run's first sample
+        seen = self._owner_seen
+        if s is not None and self.running and self._now is time.monotonic:
+            seen = max(seen, s.t0)  # both on the monotonic clock (one per machine)
+        gone = self._now() - seen
+        if gone <= self.gone_after_s:
+            return False
+        self.owner = None
+        s = self.session
+        if s is not None and self.running:
+            detail = f"the controlling client was gone for {gone:.1f} s (no WebSocket, no API call)"
+            s.event("controller-gone", self._t_session(), gone_s=gone, message=detail)
+            s.trip(il.TRIP_ESTOP, detail)
+            self.gone_events += 1
+        return True
 
     def _control(self, client: str) -> None:
         self.claim(client)
@@ -230,9 +315,22 @@ class Panel:
         return self.session is not None and self.session.alive
 
     @property
-    def state(self) -> str:
+    def estop_latched(self) -> bool:
+        """An e-stop (pressed here, or the e-stop trip of the last run) not yet reset."""
+        if self._estop is not None:
+            return True
         s = self.session
-        if s is not None and s.tripped:
+        if s is None or s is self._cleared:
+            return False
+        ev = s.trip_event()
+        return ev is not None and ev.code == il.TRIP_ESTOP
+
+    @property
+    def state(self) -> str:
+        if self.estop_latched:
+            return "tripped"
+        s = self.session
+        if s is not None and s.tripped and s is not self._cleared:
             return "tripped"
         return "running" if self.running else "idle"
 
@@ -257,7 +355,7 @@ class Panel:
 
     def _make_reference(self, spec: Any) -> tuple[Reference, dict[str, Any]]:
         if not isinstance(spec, dict):
-            raise ConfigError("reference: expected an object {kind: manual|sine|step, ...}")
+            raise ConfigError("reference: expected an object {kind: manual|sine|step|protocol, ...}")
         kind = spec.get("kind", "manual")
         if kind == "manual":
             a = _num(spec, "angle_deg", 0.0)
@@ -279,37 +377,53 @@ class Panel:
             ref = Step(math.radians(amp), t_step, math.radians(off), rise_time_s=0.2)
             return ref, {"kind": "step", "amplitude_deg": amp, "offset_deg": off, "step_time_s": t_step}
         if kind == "protocol":
-            from hamlab.experiments.protocols import load_protocol
-
             name = spec.get("name")
-            if not isinstance(name, str) or not name:
-                raise ConfigError("reference.name: expected a protocol's name (see `hamlab protocols`)")
-            runs = load_protocol(name).runs()
+            protocol = self.protocols.get(name)  # a name of the set, never a path
+            runs = protocol.runs()
             if len(runs) != 1:
                 raise ConfigError(f"reference.name = {name!r} is a sweep; the panel runs one reference")
             label, ref = runs[0]
-            angles = ref.evaluate(np.linspace(0.0, load_protocol(name).duration_s, 2001))[0]
+            angles = ref.evaluate(np.linspace(0.0, protocol.duration_s, 2001))[0]
             self._check_angle("reference", float(np.min(angles)), float(np.max(angles)))
             return ref, {"kind": "protocol", "name": name, "run": label}
         raise ConfigError(f"reference.kind = {kind!r}: expected manual, sine, step or protocol")
 
+    def _refuse_while_busy(self, what: str) -> None:
+        if self._starting:
+            raise Refused(409, f"a run is starting: {what} when it runs, or after it")
+        if self.running:
+            raise Refused(409, f"a run is going: stop it before {what}")
+
+    @staticmethod
+    def _check_controller_name(name: Any) -> str:
+        if not isinstance(name, str) or name not in CONTROLLER_NAMES:
+            raise ConfigError(f"controller = {name!r}: expected one of {', '.join(CONTROLLER_NAMES)}")
+        return name
+
     def select_controller(self, client: str, name: Any) -> None:
         with self._lock:
             self._control(client)
-            if self.running:
-                raise Refused(409, "a run is going: stop it before choosing another controller")
-            if name not in CONTROLLER_NAMES:
-                raise ConfigError(f"controller = {name!r}: expected one of {', '.join(CONTROLLER_NAMES)}")
-            if name != self.controller.name:
-                self.controller = make_controller(name, self.params, self.plant_kind)
-                self._changes = {}
-
-    def start(self, client: str, body: dict[str, Any]) -> dict[str, Any]:
-        """Start a run recording to ``<out>/panel-<UTC time>/``."""
+            self._refuse_while_busy("choosing another controller")
+            if self._check_controller_name(name) == self.controller.name:
+                return
+        built = make_controller(name, self.params, self.plant_kind)  # not under the lock
         with self._lock:
             self._control(client)
-            if self.running:
+            self._refuse_while_busy("choosing another controller")
+            self.controller, self._changes = built, {}
+
+    def start(self, client: str, body: dict[str, Any]) -> dict[str, Any]:
+        """Start a run recording to ``<out>/panel-<UTC time>/``; answer once its first sample
+        is taken (or after :data:`START_WAIT_S`, as "starting"), or raise why it failed.
+
+        The lock is held for the checks only: a controller built, a rig configured or the
+        loop's process told happen outside it (``_starting`` keeps a second start out)."""
+        with self._lock:
+            self._control(client)
+            if self.running or self._starting:
                 raise Refused(409, "a run is already going: stop it first")
+            if self.estop_latched:
+                raise Refused(409, self._latched_message())
             unknown = sorted(set(body) - {"reference", "controller", "duration_s"})
             if unknown:
                 raise ConfigError(f"{unknown[0]}: unknown field (expected reference, controller, duration_s)")
@@ -317,25 +431,65 @@ class Panel:
             duration = _num(body, "duration_s", self.default_duration_s)
             if not 0 < duration <= 86_400:
                 raise ConfigError(f"duration_s = {duration!r}: expected seconds in (0, 86400]")
-            if "controller" in body:
-                self.select_controller(client, body["controller"])
-            stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
-            run_dir = self.out / f"panel-{stamp}"
-            job = SessionJob(
-                rig_factory=self._factory,
-                controller=self.controller.name,
-                controller_changes=dict(self._changes),
-                reference=reference,
-                duration_s=duration,
-                rate_hz=self.rate_hz,
-                out=run_dir,
-                start_document={**self.start_document, "source": "hamlab panel", "panel_reference": spec},
-                settings=self.settings,
-            )
-            session = self._start_thread(job) if self.loop == "thread" else self._start_process(job)
-            self.session, self.reference, self.reference_spec = session, reference, spec
-            self.run_dir = run_dir
-            return {"run": run_dir.name}
+            name = self._check_controller_name(body.get("controller", self.controller.name))
+            try:
+                self.out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(f"--out {self.out}: cannot hold the runs ({exc.strerror or exc})") from None
+            self._starting = True
+        try:
+            if name != self.controller.name:
+                built = make_controller(name, self.params, self.plant_kind)
+                with self._lock:
+                    self.controller, self._changes = built, {}
+            session, run_dir = self._open_session(reference, spec, duration)
+            with self._lock:
+                self.session, self.reference, self.reference_spec = session, reference, spec
+                self.run_dir = run_dir
+        finally:
+            with self._lock:
+                self._starting = False
+        if self._estop is not None:  # pressed while the session was made: it trips now
+            session.estop()
+        return {"run": run_dir.name, "state": self._first_sample(session)}
+
+    def _open_session(
+        self, reference: Reference, spec: dict[str, Any], duration: float
+    ) -> tuple[SessionHandle, Path]:
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
+        run_dir = self.out / f"panel-{stamp}"
+        document = {**self.start_document, "source": "hamlab panel", "panel_reference": spec}
+        if self.last_reset is not None:
+            document["estop_reset"] = self.last_reset  # the reset this run followed
+        job = SessionJob(
+            rig_factory=self._factory,
+            controller=self.controller.name,
+            controller_changes=dict(self._changes),
+            reference=reference,
+            duration_s=duration,
+            rate_hz=self.rate_hz,
+            out=run_dir,
+            start_document=document,
+            settings=self.settings,
+        )
+        session = self._start_thread(job) if self.loop == "thread" else self._start_process(job)
+        return session, run_dir
+
+    def _first_sample(self, s: SessionHandle) -> str:
+        """Wait (at most :data:`START_WAIT_S`) for the first sample or the run's end; raise
+        :class:`Refused` for a run that failed or tripped at once."""
+        t_end = time.monotonic() + START_WAIT_S
+        while s.alive and len(s.rows) == 0 and time.monotonic() < t_end:
+            time.sleep(0.005)
+        if s.alive:
+            return "tripped" if s.tripped else "running" if len(s.rows) else "starting"
+        if s.error:
+            status = 400 if s.error.startswith("ConfigError") else 500
+            raise Refused(status, f"the run failed as it started: {s.error}".splitlines()[0])
+        ev = s.trip_event()
+        if ev is not None:
+            raise Refused(409, f"the run tripped as it started: {ev.message()}".splitlines()[0])
+        return "idle"  # it ended already (a very short run)
 
     def _start_thread(self, job: SessionJob) -> ThreadSession:
         if self._rig is not None:  # the rig made for the panel's own use is the first run's
@@ -349,16 +503,47 @@ class Panel:
         assert self._rig is not None
         self.controller.reset()
         check = job.session(self._rig, self.controller, record=False)
-        worker = self._next if self._next is not None and self._next.ready else ProcessSession()
-        self._next = None
+        with self._spare_lock:
+            worker = self._next if self._next is not None and self._next.ready else None
+            self._next = None
+        if worker is None:
+            worker = self._spawn()
         worker.start(job, rate_hz=check.rate_hz, input_unit=self._rig.input_unit)
         self._warm_next()
         return worker
 
     def _warm_next(self) -> None:
-        """Spawn the next run's process now (it imports the loop while the operator waits)."""
-        if self._next is None:
-            self._next = ProcessSession()
+        """Spawn the next run's process now (it imports the loop while the operator waits);
+        once :meth:`tend` is called, from the main thread there instead."""
+        if self._tended and threading.current_thread() is not threading.main_thread():
+            return
+        with self._spare_lock:
+            if self._next is None and not self._closed:
+                self._next = self._spawn()
+
+    def tend(self) -> None:
+        """Housekeeping from the main thread (``hamlab panel`` calls it twice a second):
+        the next run's process is spawned here, where :meth:`_spawn` can keep Ctrl-C from it."""
+        self._tended = True
+        if self.loop == "process":
+            self._warm_next()
+
+    @staticmethod
+    def _spawn() -> ProcessSession:
+        """A new loop process. From the main thread it is spawned with SIGINT ignored, which
+        the child keeps (Python installs no KeyboardInterrupt handler over an ignored
+        SIGINT): a Ctrl-C while it imports prints no traceback, and its run still trips on
+        SIGINT (the runner installs its own handler for the run)."""
+        if threading.current_thread() is not threading.main_thread():
+            return ProcessSession()
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is None:  # a handler not set from Python: leave it alone
+            return ProcessSession()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            return ProcessSession()
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
     def stop(self, client: str) -> None:
         """End the run normally at the next sample (the rig ends safe)."""
@@ -370,30 +555,84 @@ class Panel:
             s.event("operator-stop", self._t_session())
             s.stop()
 
-    def estop(self, client: str) -> None:
-        """The e-stop, from any client (no control needed): safe now, the run ends."""
+    def estop(self, client: str) -> bool:
+        """The e-stop, from any client (no control needed): the panel latches, the loop
+        writes the safe command and the run ends. No lock and no wait: the loop is told
+        first, then the run's ``operator-estop`` event is recorded (a pipe message to the
+        loop's process; one line in a thread's run), and the panel's own line is left to
+        its record's thread. Returns whether a run was told."""
+        controlling = client == self.owner
+        self._estop = {"by": client, "controlling": controlling, "unix_s": time.time()}  # before the read
+        s = self.session  # a start assigning its session now sees the latch and trips it
+        told = s is not None and s.alive
+        if s is not None and told:
+            s.estop()  # first: the safe command is written before anything is recorded
+            s.event("operator-estop", self._t_session(), controlling=controlling)
+        run = self.run_dir.name if told and self.run_dir is not None else None
+        self._events.write("estop", client=client, controlling=controlling, run=run)
+        log.warning("e-stop from %s%s", client, f" (run {run})" if run else " (no run going)")
+        return told
+
+    def estop_confirmed(self) -> bool:
+        """Whether the e-stop has taken: no run is going, or its loop has latched a trip."""
+        s = self.session
+        return s is None or not s.alive or s.tripped
+
+    def _latched_message(self) -> str:
+        by = (self._estop or {}).get("by")
+        who = f" (pressed by {by})" if by else ""
+        return (
+            f"the e-stop is latched{who}: the client that holds control resets it "
+            "(POST /api/reset, or the panel's Reset) before a run may start"
+        )
+
+    def reset(self, client: str) -> dict[str, Any]:
+        """Reset a latched e-stop (or acknowledge the last run's trip): the client that
+        holds control (or takes it now) only; recorded in ``panel-events.jsonl``."""
         with self._lock:
+            self._control(client)
             s = self.session
-            if s is None or not self.running:
-                return
-            s.event("operator-estop", self._t_session(), controlling=client == self.owner)
-        s.estop()
+            tripped = s is not None and s.tripped and s is not self._cleared
+            if self._estop is None and not tripped:
+                raise Refused(409, "nothing to reset: no e-stop is latched and the last run did not trip")
+            if s is not None and self.running and not s.tripped:
+                raise Refused(409, "the run has not tripped yet: wait for its loop to confirm the e-stop")
+            trip = self.last_trip()
+            pressed = self._estop
+            self._estop, self._cleared = None, s
+            self.last_reset = {
+                "by": client,
+                "unix_s": time.time(),
+                "run": None if self.run_dir is None else self.run_dir.name,
+                "trip": None if trip is None else trip["message"],
+                "estop": pressed,
+            }
+            record = dict(self.last_reset)
+        self._events.write("reset", client=client, run=record["run"], trip=record["trip"], estop=pressed)
+        log.warning("e-stop reset by %s", client)
+        return record
 
     def set_params(self, client: str, changes: Any) -> dict[str, Any]:
         if not isinstance(changes, dict) or not changes:
             raise ConfigError("changes: expected an object of {parameter: value}")
         with self._lock:
             self._control(client)
+            if self._starting:
+                raise Refused(409, "a run is starting: change the gains when it runs")
             for name in changes:
                 if name in READ_ONLY_FIELDS:
                     raise ConfigError(f"{name}: set by the session (the loop rate); not editable here")
-            before = {k: getattr(self.controller.settings, k, None) for k in changes}
-            self.controller.update(**changes)  # validated here: refused in one line, or taken
+            ctrl = self.controller
+            current = ctrl.settings.model_dump()
+            check_live(ctrl.name, ctrl.output_unit, current, changes)  # the ranges of live_bounds
+            changes = {k: float(v) for k, v in changes.items()}
+            before = {k: current.get(k) for k in changes}
+            ctrl.update(**changes)  # validated here too: refused in one line, or taken
             self._changes.update(changes)
             s = self.session
             if s is not None and self.running:  # the loop's controller records what it took
-                s.apply_params(changes, self._t_session(), controller=self.controller.name, before=before)
-            return dict(self.controller.settings.model_dump())
+                s.apply_params(changes, self._t_session(), controller=ctrl.name, before=before)
+            return dict(ctrl.settings.model_dump())
 
     def set_reference(self, client: str, body: Any) -> None:
         if not isinstance(body, dict):
@@ -414,6 +653,7 @@ class Panel:
     def close(self) -> None:
         """End any run (normally) and wait for the rig to be safe and closed."""
         with self._lock:
+            self._closed = True
             s = self.session
             if s is not None and s.alive:
                 s.event("operator-stop", self._t_session(), message="the panel is closing")
@@ -422,12 +662,14 @@ class Panel:
             s.join(30.0)
             if isinstance(s, ProcessSession):
                 s.close()
-        if self._next is not None:
-            self._next.close()
-            self._next = None
+        with self._spare_lock:
+            spare, self._next = self._next, None
+        if spare is not None:
+            spare.close()
         if self._rig is not None:
             self._rig.close()
             self._rig = None
+        self._events.close()
 
     def wait(self, timeout_s: float = 10.0) -> None:
         s = self.session
@@ -482,7 +724,12 @@ class Panel:
             "message": f"{ev.reason}{': ' + detail if detail else ''}",
         }
 
+    def estop_info(self) -> dict[str, Any]:
+        """The e-stop latch: whether it is latched, who pressed it, the last reset."""
+        return {"latched": self.estop_latched, "pressed": self._estop, "last_reset": self.last_reset}
+
     def snapshot(self, client: str = "") -> dict[str, Any]:
+        runs = self.past_runs()  # the disk, outside the lock
         with self._lock:
             ref = self.reference
             return _clean_dict(
@@ -508,7 +755,9 @@ class Panel:
                     "run_dir": None if self.run_dir is None else str(self.run_dir),
                     "run": None if self.run_dir is None else self.run_dir.name,
                     "control": {"held": self.owner is not None, "you": bool(client) and client == self.owner},
-                    "runs": self.past_runs(),
+                    "estop": self.estop_info(),
+                    "protocols": self.protocols.names(),
+                    "runs": runs,
                 }
             )
 
@@ -522,6 +771,7 @@ class Panel:
             "timing": self.timing(),
             "trip": self.last_trip(),
             "held": self.owner is not None,
+            "estop_latched": self.estop_latched,
         }
         cols: dict[str, list[float]] = {
             k: []

@@ -8,8 +8,10 @@ controlled stop, power kept):
 * **The thesis elbow** (input U, a force difference in N): there is no power to remove,
   and "hold the last U" is unsafe (a U computed from a spike, or a PID's U at a trip,
   drives the arm to an end stop: 44-46° measured). Its stop is *category 2, hold*: the
-  U that balances gravity and the muscles' stiffness at the last *trusted* angle (the
-  last reading that passed the checks, never the one that tripped), clamped
+  U that balances gravity and the muscles' stiffness at the last *trusted* angle (a
+  reading that passed the checks and was confirmed by the next one that passed: a spike
+  shows only when the reading jumps back, so the reading before the trip is not
+  trusted yet), clamped
   5° inside the angle limits; at the first sample, with nothing
   trusted yet, the mid angle. The muscles' stiffness makes that equilibrium stable.
 * **The rig twin, voltage input** (the actuator's driver): 0 V stops the rod at once and
@@ -60,7 +62,8 @@ I_STOP_HOLD = 10  # the held command (NaN until chosen)
 I_STOP_DP = 11  # the last pressure difference p_b − p_t (Pa; NaN at the start)
 I_STOP_RATE = 12  # its filtered rate (Pa/s)
 I_TRUST_TH = 13  # the last trusted angle (rad; NaN before the first)
-N_STOP_STATE = 5
+I_TRUST_PENDING = 14  # the last reading that passed, not yet confirmed by the next one
+N_STOP_STATE = 6
 
 #: The stop's pressure-rate filter (s): a transducer's noise is not passed to the rod.
 RATE_FILTER_S = 0.005

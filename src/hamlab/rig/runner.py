@@ -15,25 +15,11 @@ Safety, none of which a controller can bypass:
 
 * the interlocks of every loop (:mod:`hamlab.loop.interlocks`): angle, pressures, rod,
   holding force, command rate, duty budget, non-finite values;
-* host-side checks on the readings, before the controller runs:
-
-  - a *frozen* angle reading while the rod travels more than ``frozen_rod_travel_m``
-    (1 mm: about 15 ms at full speed) or a line's pressure changes by more than
-    ``frozen_pressure_change_pa`` (0.2 MPa) — with the rod still, a closed line's pressure
-    changes only if its muscle moves;
-  - an angle *spike* faster than ``max_angle_rate_rad_per_s`` allows in one sample
-    (detected at once);
-  - an actuator that *stalls*: the mean |command| (over 0.1 s) above
-    ``stall_command_fraction`` (15 %) of its range while the rod stays within 0.2 mm for
-    ``stall_time_s`` (0.2 s);
-  - a *leak or an over-filled line*: each line's oil, computed from the measured angle,
-    rod and pressure with the twin's line model (the invariant a closed line keeps),
-    drifting by more than ``max_oil_change_m3`` (0.02 mL of the 18 mL: on the stiff biceps line
-    that is 0.4 MPa) from the start — detection needs that much oil to go (0.2 s at
-    0.1 mL/s); on a real rig the line model's
-    error sets how small this can be;
-  - a tracking error above ``max_tracking_error_rad`` (10°: three times the thesis's
-    worst, and what a stuck sensor ends in when nothing else moves);
+* the host-side checks on each reading, before the controller runs
+  (:class:`hamlab.loop.host_checks.HostChecks`, the same code a simulation runs): a frozen
+  angle reading while the rod travels or a line's pressure moves, a model residual where
+  nothing else can reveal a stuck angle (the thesis plant), an angle spike, a stalled
+  actuator, a leak or an over-filled line, a tracking error that does not decay;
 * a watchdog thread, independent of the loop, that writes the safe command and trips
   when no sample completes for ``watchdog_s`` (default max(5 T, 20 ms));
 * SIGINT (Ctrl-C, the keyboard e-stop) and SIGTERM, an exception anywhere (a backend's
@@ -69,10 +55,10 @@ from hamlab.control.estimators import Estimator, estimator_for
 from hamlab.control.signals import M_ROD, M_THETA, N_SIGNALS, Measurement, ReferenceSample
 from hamlab.errors import ConfigError, HardwareError, RigFault, SafetyTrip
 from hamlab.loop import interlocks as il
+from hamlab.loop.host_checks import HostChecks, HostCheckSettings
 from hamlab.loop.interlocks import Interlocks, TripEvent
 from hamlab.loop.runner import check_pair, run_loop
 from hamlab.plant import make_plant
-from hamlab.plant import twin_dynamics as tm
 from hamlab.plant.safe_stop import CATEGORY
 from hamlab.rig.base import Rig
 from hamlab.rig.recorder import RunRecorder
@@ -89,14 +75,9 @@ class RunnerSettings:
     max_missed_in_window: int = 20
     miss_window: int = 100
     watchdog_s: float | None = None  # default max(5 T, 20 ms)
-    frozen_rod_travel_m: float = 0.001
-    max_angle_rate_rad_per_s: float = math.radians(2000.0)
-    frozen_pressure_change_pa: float = 2.0e5
-    stall_command_fraction: float = 0.15
-    stall_time_s: float = 0.2
-    max_tracking_error_rad: float = math.radians(10.0)
+    #: The host-side checks on each reading (:mod:`hamlab.loop.host_checks`).
+    checks: HostCheckSettings = field(default_factory=HostCheckSettings)
     gil_switch_interval_s: float = 2e-4
-    max_oil_change_m3: float = 0.02e-6
     realtime_priority: bool = False
 
 
@@ -187,6 +168,58 @@ class _Watchdog(threading.Thread):
         self._done.set()
 
 
+class _EveryK:
+    """A controller whose own period is k loop periods: stepped every k-th sample (with
+    the interval since its last step), its command held between; everything else is the
+    controller's own."""
+
+    def __init__(self, controller: Controller, k: int, loop_period_s: float) -> None:
+        self.__dict__["_inner"] = controller
+        self.__dict__["_k"] = int(k)
+        self.__dict__["_loop_period_s"] = float(loop_period_s)
+        self.__dict__["_n"] = 0
+        self.__dict__["_held"] = math.nan
+        self.__dict__["_since"] = 0.0
+
+    @property
+    def sample_period_s(self) -> float:
+        return float(self._loop_period_s)
+
+    def reset(self, *, seed: int | None = None) -> None:
+        self.__dict__["_n"] = 0
+        self.__dict__["_since"] = 0.0
+        self._inner.reset(seed=seed)
+
+    def step_vector(self, t_s: float, measurement: FloatArray, reference: FloatArray, dt_s: float) -> float:
+        self.__dict__["_since"] = self._since + dt_s
+        if self._n % self._k == 0:
+            dt = self._inner.sample_period_s if self._n == 0 else self._since
+            self.__dict__["_held"] = float(self._inner.step_vector(t_s, measurement, reference, dt))
+            self.__dict__["_since"] = 0.0
+        self.__dict__["_n"] = self._n + 1
+        return float(self._held)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._inner, name, value)
+
+
+class _AsWired:
+    """The rig's model as its backend is wired: the plant, with what the rig measures and
+    its input's range (a rig file may wire fewer sensors than the model has)."""
+
+    def __init__(self, plant: Any, rig: Rig) -> None:
+        self._plant = plant
+        self.measured = tuple(rig.measured)
+        self.input_limits = rig.input_limits
+        self.input_unit = rig.input_unit
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._plant, name)
+
+
 class _RigIO:
     """The loop's I/O over a rig: times each read and write, runs the host-side checks."""
 
@@ -195,26 +228,8 @@ class _RigIO:
         self.read_s = 0.0
         self.write_s = 0.0
         self.t_read_end = 0.0
-        self._last_theta = math.nan
-        self._t_last = 0.0
-        self._frozen_since_rod = math.nan
-        self._frozen_p = (math.nan, math.nan)
-        self._stall_since = math.nan
-        self._stall_rod = math.nan
-        self._u_mean = 0.0
-        self._oil0: tuple[float, float] | None = None
         #: What the backend wrote at the last sample (the record's ``written``).
         self.written = math.nan
-        self._twin_p: FloatArray | None = None
-        if session.rig.plant_kind == "twin" and {"rod_position_m", "biceps_pressure_pa"} <= set(
-            session.rig.measured
-        ):
-            self._twin_p = tm.pack_twin(session.rig.params)
-
-    def warm_up(self) -> None:
-        """Compile (or load) the host checks' numba parts now, not at the first sample."""
-        if self._twin_p is not None:
-            tm.oil_volumes_at_zero_gauge_m3(np.array([0.0, 0.0, 0.03, 0.0, 1e6, 1e5]), self._twin_p)
 
     def read(self, t_s: float) -> FloatArray:
         s = self.s
@@ -222,64 +237,8 @@ class _RigIO:
         reading = s.rig.read().values
         self.t_read_end = time.perf_counter()
         self.read_s = self.t_read_end - t0
-        if not s.interlocks.tripped:
-            self._host_checks(t_s, reading)
         s.last_reading = reading
         return reading
-
-    def _host_checks(self, t: float, r: FloatArray) -> None:
-        s, cfg = self.s, self.s.settings
-        th, rod = r[M_THETA], r[M_ROD]
-        T = s.period_s
-        if math.isfinite(th) and math.isfinite(self._last_theta):
-            step = abs(th - self._last_theta)
-            allowed = cfg.max_angle_rate_rad_per_s * max(T, t - self._t_last)
-            if step > allowed:
-                s.trip(il.TRIP_SPIKE, t, step, allowed)
-            if th == self._last_theta and math.isfinite(rod):
-                if self._frozen_since_rod != self._frozen_since_rod:
-                    self._frozen_since_rod = rod
-                    self._frozen_p = (r[3], r[4])
-                else:
-                    travel = abs(rod - self._frozen_since_rod)
-                    dp = max(abs(r[3] - self._frozen_p[0]), abs(r[4] - self._frozen_p[1]))
-                    if travel > cfg.frozen_rod_travel_m:
-                        s.trip(il.TRIP_FROZEN_SENSOR, t, travel, cfg.frozen_rod_travel_m)
-                    elif dp > cfg.frozen_pressure_change_pa:
-                        s.trip(
-                            il.TRIP_FROZEN_SENSOR,
-                            t,
-                            dp,
-                            cfg.frozen_pressure_change_pa,
-                            "a line's pressure moved",
-                        )
-            else:
-                self._frozen_since_rod = math.nan
-        lo, hi = s.rig.input_limits
-        u = s.rig.last_command
-        if s.rig.plant_kind == "twin" and s.rig.input_unit == "V" and math.isfinite(u) and math.isfinite(rod):
-            dt = max(t - self._t_last, 0.0)
-            self._u_mean += (abs(u) - self._u_mean) * min(dt / 0.1, 1.0)
-            if self._stall_since != self._stall_since or abs(rod - self._stall_rod) > 2e-4:
-                self._stall_since, self._stall_rod = t, rod
-            elif t - self._stall_since > cfg.stall_time_s and self._u_mean > cfg.stall_command_fraction * max(
-                abs(lo), abs(hi)
-            ):
-                s.trip(il.TRIP_ACTUATOR_STALL, t, t - self._stall_since, cfg.stall_time_s)
-        if self._twin_p is not None and math.isfinite(th) and math.isfinite(rod):
-            y = np.array([th, 0.0, rod, 0.0, r[3], r[4]])
-            oil = tm.oil_volumes_at_zero_gauge_m3(y, self._twin_p)
-            if self._oil0 is None:
-                self._oil0 = (float(oil[0]), float(oil[1]))
-            else:
-                drift = max(abs(oil[0] - self._oil0[0]), abs(oil[1] - self._oil0[1]))
-                if drift > cfg.max_oil_change_m3:
-                    s.trip(il.TRIP_LEAK, t, float(drift), cfg.max_oil_change_m3)
-        ref = s.reference.at(t)[0]
-        if math.isfinite(th) and abs(ref - th) > cfg.max_tracking_error_rad and t > s.settings_grace_s:
-            s.trip(il.TRIP_TRACKING, t, abs(ref - th), cfg.max_tracking_error_rad)
-        self._last_theta = th
-        self._t_last = t
 
     def write(self, command: float) -> None:
         """Write the loop's command (after a trip, the safe stop's); what went out is
@@ -452,7 +411,13 @@ class RigSession:
             raise ConfigError(f"--duration {duration_s!r} at {self.rate_hz:g} Hz is more than 10^7 samples")
         self.duration_s = float(duration_s)
         check_pair(controller, rig.input_unit, rig.measured, rig.plant_kind)
-        if abs(controller.sample_period_s - self.period_s) > 1e-12:
+        every = controller.sample_period_s / self.period_s
+        if every > 1.5 and abs(every - round(every)) < 1e-6:
+            # The controller owns its period: a law designed for 20 ms (MPC) runs every k-th
+            # sample of a faster loop, its command held between (its QP at the loop's 1-2 ms
+            # does not converge), while the interlocks and checks act at every sample.
+            controller = _EveryK(controller, round(every), self.period_s)  # type: ignore[assignment]
+        elif abs(controller.sample_period_s - self.period_s) > 1e-12:
             controller.update(sample_period_s=self.period_s)
         self.estimator = estimator if estimator is not None else estimator_for(rig.params.sensor)
         self.estimator.at_interval(self.period_s)
@@ -470,6 +435,7 @@ class RigSession:
         #: How long the loop goes on after a trip, writing the safe stop's commands.
         self.stop_phase_s = float(self.plant.parts.stop_phase_s(self.plant.packed))
         self.settings = settings if settings is not None else RunnerSettings()
+        self.checks = HostChecks(_AsWired(self.plant, rig), self.settings.checks, self.period_s)
         self.settings_grace_s = 0.1  # the tracking check starts after the first 0.1 s
         self.transient_s = (
             min(rig.params.simulation.transient_s, 0.5 * self.duration_s)
@@ -549,7 +515,8 @@ class RigSession:
         t = data.pop("t_s")
         if self.recorder is not None:
             self.recorder.event("trip", t, **data)
-        print(f"hamlab: trip: {trip.message()}", file=sys.stderr)
+        with contextlib.suppress(OSError, ValueError):  # the run's record never depends on a console
+            print(f"hamlab: trip: {trip.message()}", file=sys.stderr)
 
     def estop(self) -> None:
         """The operator's e-stop (the panel's API calls this): safe now, the run ends."""
@@ -618,7 +585,6 @@ class RigSession:
             self.estimator.warm_up()
             self.interlocks.warm_up()
             self.reference.at(0.0)
-            self.io.warm_up()
             first = self.rig.read().values.copy()
             self.last_reading = first
             self._bumpless_start(first)
@@ -641,7 +607,10 @@ class RigSession:
                 stop_after_trip_s=self.stop_phase_s,
                 on_sample=on_sample,
                 controller_errors_trip=True,
+                checks=self.checks,
             )
+            if outcome.trip is not None and outcome.trip.detail and not self.detail:
+                self.detail = outcome.trip.detail
             stopped_by = outcome.stopped_by
             if outcome.error is not None:
                 err = outcome.error
@@ -652,6 +621,9 @@ class RigSession:
                 # A stop asked for before the clock's end (an e-stop during the warm-up, or
                 # between two samples) is the operator's stop, not the end of the run.
                 stopped_by = "callback"
+            if stopped_by == "callback":  # say which stop it was: the record's stop.json
+                ev = self.interlocks.event()
+                stopped_by = "operator" if ev is None else "e-stop" if ev.code == il.TRIP_ESTOP else "trip"
         except RigFault as exc:
             code = _FAULT_CODES.get(exc.kind, il.TRIP_HARDWARE)
             self.trip(code, detail=str(exc))
@@ -693,8 +665,9 @@ class RigSession:
             else f"twin-{self.rig.params.twin.actuator.input_mode}"
         )
         lines = [*g.lines(), f"the plant's stop: {CATEGORY.get(mode, 'zero (category 0)')}"]
-        for line in lines:
-            print(f"hamlab: {self.rig.kind} rig: {line}", file=sys.stderr)
+        with contextlib.suppress(OSError, ValueError):  # a closed console (| tee, then Ctrl-C)
+            for line in lines:
+                print(f"hamlab: {self.rig.kind} rig: {line}", file=sys.stderr)
         if self.recorder is not None:
             self.recorder.event("guarantees", 0.0, **g.to_dict(), plant_stop=lines[-1])
 

@@ -22,7 +22,7 @@ from hamlab.loop.interlocks import (
     latch,
     measurement_check,
 )
-from hamlab.plant.safe_stop import I_TRUST_TH
+from hamlab.plant.safe_stop import I_TRUST_PENDING, I_TRUST_TH
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
 from hamlab.sim.sensor import noise_draw, seed_noise, sense
 from hamlab.control.adaptive import adaptive_core
@@ -56,6 +56,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -73,7 +74,8 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = backstepping_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -111,6 +113,7 @@ def run_backstepping__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -153,6 +156,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -170,7 +174,8 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = adaptive_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -208,6 +213,7 @@ def run_adaptive__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_see
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -250,6 +256,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -267,7 +274,8 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = pid_law(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -305,6 +313,7 @@ def run_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -347,6 +356,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -364,7 +374,8 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = open_loop_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -402,6 +413,7 @@ def run_open_loop__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -444,6 +456,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -461,7 +474,8 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = cascade_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -499,6 +513,7 @@ def run_cascade__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -541,6 +556,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -558,7 +574,8 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = pid_law(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -596,6 +613,7 @@ def run_pid__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, 
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -638,6 +656,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -655,7 +674,8 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = open_loop_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -693,6 +713,7 @@ def run_open_loop__twin(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -735,6 +756,7 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -752,7 +774,8 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = sliding_mode_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -790,6 +813,7 @@ def run_sliding_mode__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -832,6 +856,7 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -849,7 +874,8 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = linear_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -887,6 +913,7 @@ def run_linear__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -929,6 +956,7 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -946,7 +974,8 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = pipff_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -984,6 +1013,7 @@ def run_pipff__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, 
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -1026,6 +1056,7 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -1043,7 +1074,8 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = fuzzy_pid_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -1081,6 +1113,7 @@ def run_fuzzy_pid__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_se
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit
@@ -1123,6 +1156,7 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -1140,7 +1174,8 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = neural_core(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -1178,6 +1213,7 @@ def run_neural__thesis(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed,
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit

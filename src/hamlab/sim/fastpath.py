@@ -83,7 +83,7 @@ from hamlab.loop.interlocks import (
     latch,
     measurement_check,
 )
-from hamlab.plant.safe_stop import I_TRUST_TH
+from hamlab.plant.safe_stop import I_TRUST_PENDING, I_TRUST_TH
 from hamlab.sim.bookkeeping import N_STATS, S_DIVERGED, S_FINAL_THETA, all_finite, record_row, track_sample
 from hamlab.sim.sensor import noise_draw, seed_noise, sense
 {imports}
@@ -108,6 +108,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     duty = ist[I_DUTY]
     u_safe = ist[I_SAFE]
     trust = ist[I_TRUST_TH]
+    pending = ist[I_TRUST_PENDING]
     trk = (stats[0], stats[1], stats[2], stats[3], stats[4], stats[5], stats[7], stats[8])
     if noise_std > 0.0:
         seed_noise(stream_seed)
@@ -125,7 +126,8 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
                 latch(ist, code, t, value, limit)
                 tripped = True
             else:
-                trust = meas[0]
+                trust = pending
+                pending = meas[0]
         if not tripped:
             u = {law_alias}(cp, cst, meas, r, t, ts)
             ua = clip_command(lim, u)
@@ -163,6 +165,7 @@ def run_{tag}(x, n, n_sub, ts, p, cp, cst, ref, noise_std, stream_seed, sq, eq, 
     ist[I_DUTY] = duty
     ist[I_SAFE] = u_safe
     ist[I_TRUST_TH] = trust
+    ist[I_TRUST_PENDING] = pending
 
 
 @parallel_jit

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -25,6 +26,8 @@ from hamlab.control.estimators import Estimator, FilteredDifference, IdealVeloci
 from hamlab.control.signals import Measurement, ReferenceSample
 from hamlab.errors import ConfigError
 from hamlab.loop.clock import VirtualClock
+from hamlab.loop.faults import Fault, FaultInjector
+from hamlab.loop.host_checks import HostChecks, HostCheckSettings
 from hamlab.loop.interlocks import I_CODE, I_T, I_TRIPPED, Interlocks, TripEvent, event_from_state
 from hamlab.loop.runner import check_pair, run_loop
 from hamlab.params.models import SensorParams
@@ -209,6 +212,8 @@ def simulate(
     integrator: Literal["rk4", "solve_ivp"] = "rk4",
     clock_jitter: float = 0.0,
     external_torque: TorqueProfile | None = None,
+    faults: Sequence[Fault | str] = (),
+    host_checks: bool = False,
 ) -> SimulationResult:
     """Simulate the closed loop for ``duration_s`` (a whole number of controller samples).
 
@@ -254,6 +259,16 @@ def simulate(
         N m, + = flexion), applied in the plain loop; recorded as
         ``result.extra["external_torque_n_m"]``. The compiled loop and ``solve_ivp``
         refuse a non-zero one; ``loop="auto"`` runs the plain loop.
+    faults
+        Faults of the plant's hardware (:mod:`hamlab.loop.faults`: ``"stuck-sensor@2.5"``
+        or :class:`~hamlab.loop.faults.Fault`), timed from t = 0, the same code the
+        simulated rig's board runs: sensor dropout, stuck sensor, spike, actuator stall,
+        leak, overpressure. The host's own faults (``loop-stall``, ``disconnect``) exist
+        only on the rig. Faults run in the plain loop, with the host checks.
+    host_checks
+        Run the rig's host-side checks (:class:`hamlab.loop.host_checks.HostChecks`:
+        frozen or stuck sensor, spike, stall, leak, tracking) on every reading, as the rig
+        runner does; implied by ``faults``. Plain loop only.
 
     Examples
     --------
@@ -284,6 +299,7 @@ def simulate(
         transient_s=transient_s,
     )
     check_pair(controller, plant.input_unit, plant.measured, plant.kind)
+    injector = _fault_injector(faults, plant, duration_s)
     est = estimator if estimator is not None else estimator_for(setup.sensor)
     if not isinstance(est, Estimator):
         raise ConfigError(f"estimator = {estimator!r} is not a hamlab Estimator")
@@ -299,6 +315,8 @@ def simulate(
         why_not = "a live reference is read sample by sample in the plain loop"
     elif torque is not None:
         why_not = f"an external torque profile ({torque.describe()}) is applied in the plain loop only"
+    elif injector is not None or host_checks:
+        why_not = "faults and the host checks run in the plain loop only"
     if loop == "compiled" and why_not is not None:
         pairs = ", ".join(f"{law} on {p}" for law, p in fastpath.supported_pairs())
         raise ConfigError(f"no compiled loop: {why_not} (compiled pairs: {pairs}); use loop='python'")
@@ -327,12 +345,28 @@ def simulate(
         io: SimulatedIO
         if torque is not None:
             io = TorqueIO(plant, setup.x0, torque=torque, sensor=sp, noise_rad=noise)
+        elif injector is not None:
+            io = FaultedIO(plant, setup.x0, injector=injector, sensor=sp, noise_rad=noise)
         else:
             io = io_cls(plant, setup.x0, sensor=sp, noise_rad=noise)
+        checks = (
+            HostChecks(plant, HostCheckSettings(), setup.sample_period_s)
+            if host_checks or injector is not None
+            else None
+        )
         clock = VirtualClock(setup.sample_period_s, setup.n, io.advance, jitter=clock_jitter, seed=seed)
         logger = SimulationLogger(io, controller, setup.n + 1, setup.i_start)
         values = setup.ref if clock_jitter == 0.0 else reference.sample(clock.times)
-        run_loop(io, controller, est, _GridReference(reference, clock.times, values), clock, ilk, logger)
+        run_loop(
+            io,
+            controller,
+            est,
+            _GridReference(reference, clock.times, values),
+            clock,
+            ilk,
+            logger,
+            checks=checks,
+        )
         out, stats, mon = logger.out, logger.stats, io.monitors
         stats[bk.S_FINAL_THETA] = io.x[0]
         if io.failed:
@@ -356,6 +390,52 @@ def simulate(
         result.extra["external_torque_n_m"] = torque.evaluate(times)
         result.info["external_torque"] = torque.describe()
     return result
+
+
+#: Faults of the host, not of the plant's hardware: the rig backend's alone.
+HOST_FAULTS = ("loop-stall", "disconnect")
+
+
+def _fault_injector(faults: Sequence[Fault | str], plant: Any, duration_s: float) -> FaultInjector | None:
+    if isinstance(faults, str):
+        faults = (faults,)
+    parsed = tuple(f if isinstance(f, Fault) else Fault.parse(str(f)) for f in faults)
+    if not parsed:
+        return None
+    for f in parsed:
+        if f.kind in HOST_FAULTS:
+            raise ConfigError(
+                f"fault {f}: a host's fault, simulated on the rig only (hamlab rig run --fault {f})"
+            )
+        if f.t_s >= duration_s:
+            raise ConfigError(f"fault {f}: starts at or after the run's end ({duration_s:g} s)")
+    return FaultInjector(parsed, plant)
+
+
+class FaultedIO(SimulatedIO):
+    """A simulated plant with hardware faults (:class:`hamlab.loop.faults.FaultInjector`):
+    the sensors read through the faults, a stalled actuator takes no command, a leak or an
+    over-fill moves the lines' oil; time is the loop's own (from t = 0)."""
+
+    def __init__(self, plant: Any, x0: FloatArray, *, injector: FaultInjector, **kw: Any) -> None:
+        super().__init__(plant, x0, **kw)
+        self.injector = injector
+        self._t = 0.0
+        injector.reset()
+        injector.warm_up(self.x.copy())
+
+    def read(self, t_s: float) -> FloatArray:
+        self._t = float(t_s)
+        reading = super().read(t_s)
+        self.injector.sensors(reading, self._t)
+        return reading
+
+    def write(self, command: float) -> None:
+        super().write(self.injector.command(float(command), self.x, self._t))
+
+    def advance(self, dt_s: float) -> bool:
+        self.injector.oil(self.x, self._t, dt_s)
+        return super().advance(dt_s)
 
 
 class _SolveIvpIO(SimulatedIO):
