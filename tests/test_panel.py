@@ -37,9 +37,9 @@ from hamlab.rig.simulated import SimulatedRig  # noqa: E402
 RIG = load_preset("thesis")
 # Generous: a loaded CI machine must not trip it (no overrun trip: > 100 of 100 cannot happen).
 CALM = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
-#: Wall-clock tests on a shared machine: a failure is rerun twice before it counts
-#: (pytest-rerunfailures; ``-ra`` lists every rerun, so none is hidden).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+#: Wall-clock tests (``pytest -m "not realtime"`` leaves them out); no reruns: a safety test
+#: that fails only sometimes is a defect to find, not to retry.
+pytestmark = pytest.mark.realtime
 
 
 class Client:

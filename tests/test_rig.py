@@ -55,9 +55,9 @@ EXPECTED = {
 #: overrun trip (more than 100 misses in a window of 100 cannot happen).
 CALM = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
 
-#: Wall-clock tests on a shared machine: a failure is rerun twice before it counts
-#: (pytest-rerunfailures; ``-ra`` lists every rerun, so none is hidden).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+#: Wall-clock tests (``pytest -m "not realtime"`` leaves them out); no reruns: a safety test
+#: that fails only sometimes is a defect to find, not to retry.
+pytestmark = pytest.mark.realtime
 
 
 def _session(rig: SimulatedRig, duration_s: float, out: Path | None = None, **kw: object) -> RigSession:
@@ -416,11 +416,26 @@ def test_real_time_priority_and_locked_memory_end_with_the_run() -> None:
 
     object.__setattr__(ctrl, "step_vector", spy)
     with rig:
-        RigSession(rig, ctrl, SINE, duration_s=0.2, settings=settings).run()
-    assert seen  # the law ran
+        res = RigSession(rig, ctrl, SINE, duration_s=0.2, settings=settings).run()
+    assert seen, res.summary()  # the law ran
     if seen[0] != os.SCHED_FIFO:
         pytest.skip("the OS gave no real-time priority here (not root, no CAP_SYS_NICE)")
     assert os.sched_getscheduler(0) == before
     status = Path("/proc/self/status").read_text()
     locked_kb = next(int(x.split()[1]) for x in status.splitlines() if x.startswith("VmLck:"))
     assert locked_kb == 0
+
+
+def test_mpc_runs_on_the_rig_at_its_own_period() -> None:
+    """MPC is designed for 20 ms; on a 500 Hz rig loop it used to be forced to 2 ms, where its
+    QP does not converge: NaN at the first sample, a trip. It now runs every 10th sample
+    (the controller owns its period), the interlocks and checks at every sample."""
+    rig = SimulatedRig(RIG, plant="thesis", rate_hz=500.0)
+    ctrl = make_controller("mpc", RIG, "thesis")
+    with rig:
+        res = RigSession(rig, ctrl, SINE, duration_s=2.0, settings=CALM).run()
+    assert res.trip is None, res.trip.message()  # type: ignore[union-attr]
+    written = res.frame()["written"].to_numpy()[:-1]
+    steps = np.count_nonzero(np.diff(written))
+    assert steps <= len(written) // 10 + 1  # a new command every 10th sample at most
+    assert res.metrics["max_error_deg"] < 5.0

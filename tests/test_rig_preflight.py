@@ -31,6 +31,9 @@ from hamlab.rig.preflight import FEED_FRACTION, preflight, zero_offset_rad
 
 ROD_M_PER_V_S = 0.004  # the bench actuator's rod speed per volt (m/s per V)
 
+#: Wall-clock tests (pytest -m "not realtime" leaves them out).
+pytestmark = pytest.mark.realtime
+
 
 class BenchRig(Rig):
     """A twin in volts: the rod integrates the command, the elbow follows the rod.

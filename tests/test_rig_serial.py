@@ -29,9 +29,9 @@ from hamlab.rig.serial_rig import DEFAULT_RATE_HZ, SerialRig
 
 pytest.importorskip("serial", reason="the emulator tests open the pty with pyserial (hamlab[test])")
 
-#: Wall-clock tests on a shared machine: a failure is rerun twice before it counts
-#: (pytest-rerunfailures; ``-ra`` lists every rerun, so none is hidden).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+#: Wall-clock tests (``pytest -m "not realtime"`` leaves them out); no reruns: a safety test
+#: that fails only sometimes is a defect to find, not to retry.
+pytestmark = pytest.mark.realtime
 
 PERIOD_S = 1 / DEFAULT_RATE_HZ
 

@@ -30,9 +30,9 @@ from hamlab.rig.simulated import SimulatedRig
 
 pytest.importorskip("serial", reason="the emulator tests open the pty with pyserial (hamlab[test])")
 
-#: Wall-clock tests on a shared machine: a failure is rerun twice before it counts
-#: (pytest-rerunfailures; ``-ra`` lists every rerun, so none is hidden).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+#: Wall-clock tests (``pytest -m "not realtime"`` leaves them out); no reruns: a safety test
+#: that fails only sometimes is a defect to find, not to retry.
+pytestmark = pytest.mark.realtime
 
 WATCHDOG_MS = 50  # the board's (SerialRig's default); --watchdog 250 is the host runner's
 PERIOD_S = 1 / DEFAULT_RATE_HZ

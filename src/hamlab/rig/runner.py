@@ -417,6 +417,7 @@ class RigSession:
             # sample of a faster loop, its command held between (its QP at the loop's 1-2 ms
             # does not converge), while the interlocks and checks act at every sample.
             controller = _EveryK(controller, round(every), self.period_s)  # type: ignore[assignment]
+            self.controller = controller
         elif abs(controller.sample_period_s - self.period_s) > 1e-12:
             controller.update(sample_period_s=self.period_s)
         self.estimator = estimator if estimator is not None else estimator_for(rig.params.sensor)
