@@ -24,7 +24,28 @@ The hand-off is lock-free and one-way per direction:
   rewritten under a reader).
 * **panel → loop**: a pipe of small commands (stop, e-stop, trip, parameter changes,
   setpoint moves, events to record), read by a thread of the child that sleeps on the
-  pipe. Results come back on the same pipe at the end.
+  pipe. Results come back on the same pipe at the end. The panel's side never waits on
+  the pipe: each command is pickled by the caller and handed to a sender thread of its own
+  (:class:`_Outbox`), so a full pipe or a sender the OS has not scheduled delays only the
+  sender.
+* **the e-stop's own path**: four floats of the shared block (:class:`EstopSlot`). The
+  panel's :meth:`ProcessSession.estop` writes the request's time and bumps a count, two
+  stores and no lock, and returns; the loop itself compares the count with the requests it
+  has acted on before every read and every write (:class:`_EstopPoll`), latches the
+  e-stop's trip in its own thread and ends the run, so the sample in progress or the next
+  one writes the safe command. No lock, pipe or thread of the child stands between the
+  request and the safe command: it is written within one period of the request plus the
+  loop's own lateness (``benchmarks/bench_panel_estop.py``, 1 kHz, p99 over 50 trials on
+  2 cores: 2.8 ms with other work on the machine, 1.9 ms with a CPU burner on each core,
+  5.4 ms with the burners and no real-time priority; the target is 6 ms). The pipe's
+  ``estop`` message is still sent, a second path (its thread calls
+  :meth:`~hamlab.rig.runner.RigSession.estop`, which also writes the safe command from
+  that thread): whichever arrives first trips the run, and the pipe's still works when the
+  loop itself is stuck in a read. :meth:`ProcessSession.wait_tripped` waits, bounded,
+  until the panel sees the latch in the shared interlocks' state. :class:`ThreadSession`
+  keeps the same two paths (its slot is a local array; the second path runs on a thread of
+  its own), so neither handle's ``estop()`` waits on a lock the loop or the watchdog may
+  hold.
 
 Safety across the process boundary, each exit path tested:
 
@@ -48,22 +69,26 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import multiprocessing as mp
+import queue
 import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import numpy.typing as npt
 
 from hamlab.control.base import Controller
+from hamlab.loop import interlocks as il
 from hamlab.loop.interlocks import TripEvent, event_from_state
 from hamlab.rig.base import Rig
 from hamlab.rig.recorder import COLUMNS
@@ -73,9 +98,14 @@ from hamlab.sim.references import Reference
 FloatArray = npt.NDArray[np.float64]
 
 N_COLUMNS = len(COLUMNS)
-#: Header slots: rows ever written, missed deadlines, the clock's t0, last command.
-_H_ROWS, _H_MISSED, _H_T0, _H_COMMAND = 0, 1, 2, 3
+#: Header slots: rows ever written, missed deadlines, the clock's t0, last command, and
+#: from ``_H_ESTOP`` the four of the e-stop's slot (:class:`EstopSlot`).
+_H_ROWS, _H_MISSED, _H_T0, _H_COMMAND, _H_ESTOP = 0, 1, 2, 3, 4
 _HEADER = 8
+#: How often a wait for the loop's latch looks at the shared state (s).
+_LATCH_POLL_S = 2e-4
+#: The pipe's e-stop message, pickled once.
+_ESTOP_MESSAGE = bytes(ForkingPickler.dumps(("estop",)))
 #: Room for the interlocks' state array.
 _INTERLOCK_SLOTS = 64
 #: Rows of the ring: 16 s at 1 kHz (a telemetry tick reads 50 ms of them).
@@ -104,11 +134,169 @@ class SharedTelemetry:
         view[:] = 0.0
         view[_H_T0] = math.nan
         view[_H_COMMAND] = math.nan
+        EstopSlot(view[_H_ESTOP : _H_ESTOP + EstopSlot.SIZE]).clear()
         return raw
+
+    @property
+    def estop(self) -> EstopSlot:
+        """The e-stop's slot in the header (a view: the loop and the panel share it)."""
+        return EstopSlot(self.header[_H_ESTOP : _H_ESTOP + EstopSlot.SIZE])
 
     @property
     def rows_written(self) -> int:
         return int(self.header[_H_ROWS])
+
+
+class EstopSlot:
+    """The e-stop's own path to the loop: four floats that a process's threads, or two
+    processes, share (the module docstring says why).
+
+    ``cells``: [requests made, the last request's time, requests the loop acted on, when
+    it acted]; times on the monotonic clock, NaN before any. The requester writes the time,
+    then the count; the loop, the time it acted, then the count it acted on (one writer per
+    cell pair, each a single aligned 8-byte store: a reader that sees a count sees the time
+    written before it, as for the ring's rows). Two requests at once may count as one: the
+    count still changes, and one e-stop is what both ask for.
+    """
+
+    SIZE = 4
+    _N, _T, _SEEN, _SEEN_T = range(SIZE)
+
+    def __init__(self, cells: FloatArray) -> None:
+        if cells.shape != (self.SIZE,) or cells.dtype != np.float64:
+            raise ValueError(f"an e-stop slot is {self.SIZE} float64 cells, not {cells.shape} {cells.dtype}")
+        self.cells = cells
+
+    @classmethod
+    def local(cls) -> EstopSlot:
+        """A slot in this process's memory (:class:`ThreadSession`'s)."""
+        slot = cls(np.zeros(cls.SIZE))
+        slot.clear()
+        return slot
+
+    def clear(self) -> None:
+        c = self.cells
+        c[self._N] = c[self._SEEN] = 0.0
+        c[self._T] = c[self._SEEN_T] = math.nan
+
+    def request(self) -> None:
+        """Ask for the e-stop: two stores, no lock, never waits."""
+        c = self.cells
+        c[self._T] = time.monotonic()
+        c[self._N] = c[self._N] + 1.0  # last: a loop that sees the count sees the time
+
+    @property
+    def pending(self) -> bool:
+        """A request the loop has not acted on yet."""
+        c = self.cells
+        return bool(c[self._N] != c[self._SEEN])
+
+    @property
+    def requests(self) -> int:
+        return int(self.cells[self._N])
+
+    @property
+    def requested_s(self) -> float:
+        """When the last e-stop was requested (monotonic s; NaN before any)."""
+        return float(self.cells[self._T])
+
+    @property
+    def acted_s(self) -> float:
+        """When the loop latched the last request it saw (monotonic s; NaN before any)."""
+        return float(self.cells[self._SEEN_T])
+
+    def _acted(self, count: float, t_s: float) -> None:
+        c = self.cells
+        c[self._SEEN_T] = t_s
+        c[self._SEEN] = count  # last, as in request()
+
+
+class _EstopPoll:
+    """The loop's I/O, with the e-stop's slot looked at in the loop's own thread before
+    every read and every write (the loop runs nothing of the panel's, so this is the only
+    hook that no other thread's scheduling can delay).
+
+    Seen before a read, the trip is latched before the sample's checks: the law is not run
+    and the command written is the plant's safe stop's. Seen before a write, the runner's
+    I/O writes the safe command instead of the law's (a trip after the command was chosen).
+    Either way the latch is made here, not through :meth:`RigSession.trip`, whose lock a
+    thread of the child (the pipe's, the watchdog's) may hold while the OS has it parked;
+    the interlocks' latch itself is one compiled call the first trip wins. Anything else is
+    the wrapped I/O's (the runner's logger reads its timings).
+    """
+
+    def __init__(self, io: Any, session: RigSession, slot: EstopSlot) -> None:
+        self._io = io
+        self._session = session
+        self._slot = slot
+        self._cells = slot.cells
+
+    def read(self, t_s: float) -> FloatArray:
+        c = self._cells
+        if c[0] != c[2]:
+            self._latch()
+        return cast(FloatArray, self._io.read(t_s))
+
+    def write(self, command: float) -> None:
+        c = self._cells
+        if c[0] != c[2]:
+            self._latch()
+        self._io.write(command)
+
+    def _latch(self) -> None:
+        s, slot = self._session, self._slot
+        count = slot.cells[EstopSlot._N]
+        now = time.monotonic()
+        t0 = s.clock.t0
+        first = not s.interlocks.tripped
+        s.interlocks.trip_external(now - t0 if t0 == t0 else 0.0, il.TRIP_ESTOP)
+        if first and not s.detail:
+            s.detail = "e-stop"  # as RigSession.estop() says it
+        s.clock.stop = True  # the run ends after this sample, as on the pipe's path
+        slot._acted(count, now)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._io, name)
+
+
+def _watch_estop(session: RigSession, slot: EstopSlot) -> None:
+    """Have the session's loop act on ``slot`` (before :meth:`RigSession.run`)."""
+    session.io = cast(Any, _EstopPoll(session.io, session, slot))
+
+
+class _Outbox:
+    """Runs the callables put into it, in order, on a thread of its own: :meth:`put` never
+    waits on a lock, a pipe or that thread (a :class:`queue.SimpleQueue` put)."""
+
+    def __init__(self, name: str) -> None:
+        self._queue: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def put(self, job: Callable[[], None]) -> None:
+        self._queue.put(job)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Run what is queued, then end the thread (waiting at most ``timeout_s``)."""
+        self._queue.put(None)
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def _drain(self) -> None:
+        while (job := self._queue.get()) is not None:
+            with contextlib.suppress(Exception):  # a delivery that fails never stops the next one
+                job()
+
+
+def _wait_tripped(handle: SessionHandle, timeout_s: float) -> TripEvent | None:
+    t_end = time.monotonic() + max(0.0, float(timeout_s))
+    while True:
+        ev = handle.trip_event()
+        if ev is not None or not handle.alive or time.monotonic() >= t_end:
+            return ev if ev is not None else handle.trip_event()
+        time.sleep(_LATCH_POLL_S)
 
 
 class _SharedRowBuffer(RowBuffer):
@@ -211,6 +399,7 @@ class SessionHandle(Protocol):
     def trip(self, code: int, detail: str) -> None: ...
     def stop(self) -> None: ...
     def estop(self) -> None: ...
+    def wait_tripped(self, timeout_s: float) -> TripEvent | None: ...
     def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None: ...
     def move_reference(self, angle_rad: float, t_s: float) -> None: ...
     def join(self, timeout_s: float | None = None) -> None: ...
@@ -237,6 +426,13 @@ class ThreadSession:
         self.rows: Any = self.session.rows
         self.result: RigRunResult | None = None
         self.error = ""
+        #: The e-stop's own path: the loop looks at it before every read and write.
+        self.estop_slot = EstopSlot.local()
+        _watch_estop(self.session, self.estop_slot)
+        # the e-stop's second path (RigSession.estop: its lock, the rig's safe command from
+        # another thread), so that estop() itself never waits on a lock the loop may hold
+        self._backup = _Outbox("hamlab-panel-estop")
+        self._backup.start()
         self._thread = threading.Thread(target=self._run, name="hamlab-panel-session", daemon=True)
         self._thread.start()
 
@@ -247,6 +443,7 @@ class ThreadSession:
             self.error = f"{type(exc).__name__}: {exc}"
         finally:
             self.rig.close()
+            self._backup.close(0.0)
 
     @property
     def alive(self) -> bool:
@@ -289,7 +486,15 @@ class ThreadSession:
         self.session.clock.stop = True
 
     def estop(self) -> None:
-        self.session.estop()
+        """The e-stop: returns at once (see the module docstring); :meth:`wait_tripped`
+        waits for the loop's latch."""
+        self.estop_slot.request()
+        self._backup.put(self.session.estop)
+
+    def wait_tripped(self, timeout_s: float) -> TripEvent | None:
+        """Wait, at most ``timeout_s``, until the loop has latched a trip or the run has
+        ended; the trip, or None. It blocks: an asyncio server polls :attr:`tripped`."""
+        return _wait_tripped(self, timeout_s)
 
     def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None:
         # the caller changed its controller, which is the session's: record what it holds
@@ -356,6 +561,7 @@ def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
         view[:] = state
         session.interlocks.state = view  # the loop latches trips where the panel reads them
         session.rows = _SharedRowBuffer(round(120.0 * session.rate_hz), shared, session)
+        _watch_estop(session, shared.estop)  # the e-stop's own path, checked by the loop itself
     except BaseException as exc:
         if rig is not None:
             rig.close()
@@ -398,8 +604,6 @@ def _listen(
     send: Callable[..., None],
 ) -> None:
     """The child's command thread: sleeps on the pipe, applies what the panel asks."""
-    from hamlab.loop import interlocks as il
-
     detail_sent = ""
     while not finished.is_set():
         try:
@@ -423,7 +627,7 @@ def _listen(
                 session.recorder.event(msg[1], msg[2], **msg[3])
             elif kind == "stop":
                 session.clock.stop = True
-            elif kind == "estop":
+            elif kind == "estop":  # the e-stop's second path (the loop may have latched it already)
                 session.estop()
             elif kind == "trip":
                 session.trip(int(msg[1]), detail=str(msg[2]))
@@ -464,7 +668,10 @@ class ProcessSession:
         self._trip_final: TripEvent | None = None
         self._job: SessionJob | None = None
         self._factory: Callable[[], Rig] | None = None
-        self._send_lock = threading.Lock()
+        #: The e-stop's own path, in the shared block (:class:`EstopSlot`).
+        self.estop_slot = self._shared.estop
+        #: Commands to the child, sent in order by a thread of their own (started with the job).
+        self._outbox = _Outbox("hamlab-loop-commands")
         self._reader: threading.Thread | None = None
         self._started = False
 
@@ -476,13 +683,23 @@ class ProcessSession:
         self._started = True
         self._job, self.rate_hz, self.input_unit = job, float(rate_hz), input_unit
         self._reader = threading.Thread(target=self._read, name="hamlab-loop-results", daemon=True)
-        self._send("job", job)
+        with contextlib.suppress(OSError, ValueError):
+            self._conn.send(("job", job))  # first: the outbox's thread, which starts now, sends the rest
+        self._outbox.start()
         self._reader.start()
 
     # -- the pipe -----------------------------------------------------------------------
     def _send(self, *msg: Any) -> None:
-        with self._send_lock, contextlib.suppress(OSError, ValueError):
-            self._conn.send(msg)
+        """Pickle ``msg`` here (a bad one raises to the caller) and leave the sending to
+        the outbox's thread: the caller never waits on the pipe or on another sender."""
+        self._post(bytes(ForkingPickler.dumps(msg)))
+
+    def _post(self, data: bytes) -> None:
+        self._outbox.put(functools.partial(self._send_bytes, data))
+
+    def _send_bytes(self, data: bytes) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            self._conn.send_bytes(data)  # what Connection.send does after pickling
 
     def _read(self) -> None:
         finished = False
@@ -512,8 +729,6 @@ class ProcessSession:
             self._child_died()
 
     def _child_died(self) -> None:
-        from hamlab.loop import interlocks as il
-
         code = self._proc.exitcode
         self.error = (
             f"the loop's process ended without finishing (exit code {code}); "
@@ -597,7 +812,17 @@ class ProcessSession:
         self._send("stop")
 
     def estop(self) -> None:
-        self._send("estop")
+        """The e-stop: two stores into the shared block, which the loop looks at before
+        every read and write, and the pipe's message queued as a second path; no lock, no
+        wait. :meth:`wait_tripped` waits for the loop's latch."""
+        self.estop_slot.request()
+        self._post(_ESTOP_MESSAGE)
+
+    def wait_tripped(self, timeout_s: float) -> TripEvent | None:
+        """Wait, at most ``timeout_s``, until the loop has latched a trip (read from the
+        shared interlocks' state) or the run has ended; the trip, or None. It blocks: an
+        asyncio server polls :attr:`tripped` instead."""
+        return _wait_tripped(self, timeout_s)
 
     def apply_params(self, changes: dict[str, Any], t_s: float, **event: Any) -> None:
         self._send("params", dict(changes), t_s, event)
@@ -623,6 +848,7 @@ class ProcessSession:
         if self._proc.is_alive():  # SIGTERM: its handler trips the rig to safe
             self._proc.terminate()
             self._proc.join(timeout_s)
+        self._outbox.close(1.0)
         with contextlib.suppress(OSError):
             self._conn.close()
 
