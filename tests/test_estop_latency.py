@@ -85,7 +85,9 @@ def _check_the_record(run: Path, t0: float, t_requested: float) -> None:
     rows = pd.read_csv(run / "signals.csv")
     assert not rows.empty
     started_after = rows[t0 + rows["time_s"] > t_requested]
-    assert len(started_after) >= 1  # at least the last row, the safe command left at the end
+    # The loop may already have tripped and ended before the request returned, so no row need
+    # begin after it; the record still ends on a tripped row.
+    assert rows["tripped"].iloc[-1] == 1.0
     assert (started_after["tripped"] == 1.0).all(), started_after[["time_s", "command", "written", "tripped"]]
     tripped = rows[rows["tripped"] == 1.0]
     first = tripped.iloc[0]
