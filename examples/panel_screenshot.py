@@ -2,7 +2,8 @@
 
 Usage: ``python examples/panel_screenshot.py [OUT.png]`` (needs ``hamlab[panel]``,
 Playwright and Debian's chromium). It starts the panel on a free port, opens the page,
-takes control, starts a ±10° sine at 0.2 Hz, waits 12 s and captures the page.
+takes control, starts a ±10° sine at 0.2 Hz, waits until it runs and 12 s more, and
+captures the page at 1366 × 768.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def main() -> None:
         try:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=["--no-sandbox"])
-                page = browser.new_page(viewport={"width": 960, "height": 1500})
+                page = browser.new_page(viewport={"width": 1366, "height": 768})  # one laptop screen
                 page.goto(server.url)
                 page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
                 page.get_by_role("button", name="Take control", exact=True).click(force=True)
@@ -42,6 +43,7 @@ def main() -> None:
                 page.evaluate(f"() => {{ {doc}.get_model_by_name('ref-kind').value = 'sine'; }}")
                 page.evaluate(f"() => {{ {doc}.get_model_by_name('frequency').value = 0.2; }}")
                 page.get_by_role("button", name="Start", exact=True).click(force=True)
+                page.wait_for_selector("[data-state=running]", timeout=60_000)
                 time.sleep(12.0)
                 # the CDP capture: Playwright's own waits for web fonts a headless chromium lacks
                 cdp = page.context.new_cdp_session(page)

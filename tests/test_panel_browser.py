@@ -31,6 +31,7 @@ from hamlab.rig.simulated import SimulatedRig  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = [
+    pytest.mark.realtime,
     pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
     # Wall-clock tests beside a browser on a shared machine: a failure is rerun twice
     # before it counts (pytest-rerunfailures; ``-ra`` lists every rerun).
@@ -39,6 +40,8 @@ pytestmark = [
 RIG = load_preset("thesis")
 RATE_HZ = 100.0  # the browser shares the two cores with the loop
 CALM = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
+#: The laptop screen the page is laid out for (issue 21).
+VIEWPORT = {"width": 1366, "height": 768}
 
 
 def _wait(cond: Any, timeout_s: float, what: str) -> None:
@@ -78,7 +81,7 @@ def server(tmp_path: Path) -> Iterator[PanelServer]:
 
 
 def _open(browser: Any, url: str) -> Any:
-    page = browser.new_context(viewport={"width": 1000, "height": 1600}).new_page()
+    page = browser.new_context(viewport=VIEWPORT).new_page()
     response = page.goto(url)
     assert response is not None and response.status == 200
     page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
