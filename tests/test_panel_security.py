@@ -408,6 +408,36 @@ def test_an_estop_latches_until_the_controlling_client_resets_it(server: PanelSe
     assert panel.state == "idle" and not panel.estop_latched
 
 
+def test_the_cli_estops_and_resets_a_running_panel_as_the_client_in_control(server: PanelServer) -> None:
+    """``hamlab panel-estop`` / ``panel-reset``: the third way to reset (issue 21, item 6)."""
+    from click.testing import CliRunner
+
+    from hamlab.cli import cli
+
+    port, panel, url = server.port, server.panel, server.url
+    runner = CliRunner()
+    _start(server)
+    done = runner.invoke(cli, ["panel-estop", "--url", url, "--as", "terminal"])
+    assert done.exit_code == 0 and "e-stop: tripped" in done.output, done.output
+    _wait(lambda: not panel.running, 10.0, "the run to end")
+    # "op" (who started the run) holds control: another client's reset is refused, in one line
+    refused = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "terminal"])
+    assert refused.exit_code == 1 and "refused (403)" in refused.output and "Traceback" not in refused.output
+    assert panel.estop_latched
+    done = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "op"])
+    assert done.exit_code == 0 and "reset by op" in done.output and "idle" in done.output, done.output
+    assert not panel.estop_latched and _call(port, "GET", "/api/state")[1]["state"] == "idle"
+    events = [json.loads(x) for x in (panel.out / "panel-events.jsonl").read_text().splitlines()]
+    assert [(e["event"], e["client"]) for e in events] == [("estop", "terminal"), ("reset", "op")]
+    again = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "op"])
+    assert again.exit_code == 1 and "refused (409)" in again.output and "nothing to reset" in again.output
+    # no panel there, and a URL that is not one: one line each
+    gone = runner.invoke(cli, ["panel-reset", "--url", "http://127.0.0.1:9/"])
+    assert gone.exit_code == 1 and "no panel answered" in gone.output and "Traceback" not in gone.output
+    bad = runner.invoke(cli, ["panel-estop", "--url", "panel.local"])
+    assert bad.exit_code == 2 and "--url" in bad.output
+
+
 async def _ws_reset(port: int) -> dict[str, Any]:
     async with (
         aiohttp.ClientSession() as http_,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from hamlab.cli.app import cli, main
 from hamlab.cli.experiments import compare, protocols, reproduce, rerun, robustness_cmd, run
-from hamlab.cli.panel import panel
+from hamlab.cli.panel import panel, panel_estop, panel_reset
 from hamlab.cli.rig import rig
 from hamlab.cli.scale import sweep, tune
 from hamlab.cli.sysid import calibrate, characterize, identify
@@ -29,6 +29,8 @@ for _command in (
     reproduce,
     rig,
     panel,
+    panel_estop,
+    panel_reset,
     tune,
     sweep,
 ):

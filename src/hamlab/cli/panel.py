@@ -166,10 +166,10 @@ def panel(
 
     Bound beyond localhost, every API call needs the random token in the printed URL;
     requests naming another host than the bound ones (and --allow-host's) are refused. An
-    e-stop latches: no run starts until the client in control resets it (the page, or POST
-    /api/reset). Ctrl-C stops any run safely and exits. Each run's loop runs in its own
-    process (``--loop process``): if the panel's process dies, the loop trips to the safe
-    state at once.
+    e-stop latches: no run starts until the client in control resets it (the page, POST
+    /api/reset or `hamlab panel-reset`). Ctrl-C stops any run safely and exits. Each run's
+    loop runs in its own process (``--loop process``): if the panel's process dies, the
+    loop trips to the safe state at once.
     """
     with _robust_console():
         _serve(backend, rig_file, preset, plant, host, allow_hosts, port, rate, watchdog_ms,
@@ -229,3 +229,97 @@ def _serve(
     finally:
         the_panel.close()
         signal.signal(signal.SIGTERM, previous)
+
+
+# -- a running panel from a terminal -----------------------------------------------------
+_URL = click.option(
+    "--url",
+    default="http://127.0.0.1:8050/",
+    show_default=True,
+    help="The panel's address, as `hamlab panel` printed it (a ?token= in it is used).",
+)
+_TOKEN = click.option(
+    "--token",
+    envvar="HAMLAB_PANEL_TOKEN",
+    default=None,
+    help="The panel's token, when it is bound beyond localhost [env: HAMLAB_PANEL_TOKEN].",
+)
+_AS = click.option(
+    "--as",
+    "client",
+    default=None,
+    metavar="CLIENT",
+    help="The client id to act as [default: cli-USER@HOST]; only the client in control may "
+    "reset (a page shows its own id in the panel's events).",
+)
+
+
+def _client_id(client: str | None) -> str:
+    import getpass
+    import socket
+
+    if client:
+        return client
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "user"
+    return f"cli-{user}@{socket.gethostname()}"
+
+
+def _call_panel(url: str, token: str | None, client: str, route: str) -> dict[str, Any]:
+    """POST ``route`` on the panel at ``url``; its JSON answer, or a one-line click error
+    naming the panel's own reason (a refusal) or why it could not be reached."""
+    import json
+    import urllib.error
+    import urllib.parse
+    import urllib.request
+
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.netloc:
+        raise click.BadParameter(
+            f"{url!r}: expected the panel's address, e.g. http://127.0.0.1:8050/", param_hint="--url"
+        )
+    given = urllib.parse.parse_qs(parts.query).get("token", [None])[0]
+    headers = {"X-Hamlab-Client": client, "Content-Type": "application/json"}
+    if token or given:
+        headers["X-Hamlab-Token"] = str(token or given)
+    target = urllib.parse.urlunsplit((parts.scheme, parts.netloc, route, "", ""))
+    request = urllib.request.Request(target, data=b"{}", headers=headers, method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=10.0) as reply:
+            answer: dict[str, Any] = json.loads(reply.read() or b"{}")
+            return answer
+    except urllib.error.HTTPError as exc:
+        try:
+            why = json.loads(exc.read()).get("error", "")
+        except (ValueError, AttributeError):
+            why = ""
+        raise click.ClickException(f"{target}: the panel refused ({exc.code}): {why or exc.reason}") from None
+    except (urllib.error.URLError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        raise click.ClickException(f"{target}: no panel answered ({reason})") from None
+
+
+@click.command("panel-estop")
+@_URL
+@_TOKEN
+@_AS
+def panel_estop(url: str, token: str | None, client: str | None) -> None:
+    """E-stop a running panel's rig from a terminal (any client may): it answers once the
+    loop has latched the trip. The e-stop stays latched until `hamlab panel-reset`."""
+    answer = _call_panel(url, token, _client_id(client), "/api/estop")
+    click.echo(f"e-stop: {answer.get('state', 'sent')}")
+
+
+@click.command("panel-reset")
+@_URL
+@_TOKEN
+@_AS
+def panel_reset(url: str, token: str | None, client: str | None) -> None:
+    """Reset a running panel's latched e-stop from a terminal, as the client in control
+    (it takes control if nobody holds it); recorded in the panel's events."""
+    who = _client_id(client)
+    answer = _call_panel(url, token, who, "/api/reset")
+    what = answer.get("trip") or "e-stop"
+    click.echo(f"reset by {who}: {what}; the panel is {answer.get('state', 'idle')}")

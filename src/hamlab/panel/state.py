@@ -583,7 +583,7 @@ class Panel:
         who = f" (pressed by {by})" if by else ""
         return (
             f"the e-stop is latched{who}: the client that holds control resets it "
-            "(POST /api/reset, or the panel's Reset) before a run may start"
+            "(POST /api/reset, the panel's Reset or `hamlab panel-reset`) before a run may start"
         )
 
     def reset(self, client: str) -> dict[str, Any]:
