@@ -29,7 +29,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         # lenient timing: chromium and Playwright's driver share this machine's cores with the loop
         lenient = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
-        twin = lambda: SimulatedRig(rig, plant="twin", rate_hz=200.0)  # noqa: E731
+        twin = lambda: SimulatedRig(rig, plant="twin", rate_hz=200.0, watchdog_s=0.5)  # noqa: E731
         panel = Panel(twin, Path(d) / "runs", settings=lenient)
         server = PanelServer(panel, "127.0.0.1", 0).start()
         try:

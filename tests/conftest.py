@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread, set before numpy loads OpenBLAS. The suite's linear algebra is small (3x3
+# expm, 30000x3 least squares): OpenBLAS's extra threads only spin, and on a busy 2-core
+# runner they take the core the test needs (tfest ran 5 to 10 times slower). An explicit
+# setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import matplotlib
 import pytest
 

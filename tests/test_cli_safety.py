@@ -140,7 +140,7 @@ def _rig_run(directory: Path, *, completed: bool, seconds: float = 1.0) -> Path:
     }
     t = np.arange(round(seconds * 200.0)) / 200.0
     ref = reference.sample(t)[:, 0] if t.size else t
-    with RunRecorder(directory, start) as rec:
+    with RunRecorder(directory, start, input_unit="V") as rec:
         for ti, ri in zip(t, ref, strict=True):
             row = dict.fromkeys(COLUMNS, 0.0)
             row.update(time_s=float(ti), reference_rad=float(ri), theta_measured_rad=0.98 * float(ri))

@@ -8,7 +8,6 @@ after the request writes the safe command, and the run's stop document records t
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import threading
@@ -37,12 +36,8 @@ ESTOP_REASON = il.REASONS[il.TRIP_ESTOP][0]
 
 
 def _rig() -> SimulatedRig:
-    # A simulated rig with its own board process takes its watchdog and linger; one without does not.
-    board = {"watchdog_s": 0.5, "linger_s": 0.0}
-    accepted = inspect.signature(SimulatedRig).parameters
-    return SimulatedRig(
-        RIG, plant="twin", rate_hz=RATE_HZ, **{k: v for k, v in board.items() if k in accepted}
-    )
+    # the board's watchdog as lenient as the runner's; no linger (no truth file is read here)
+    return SimulatedRig(RIG, plant="twin", rate_hz=RATE_HZ, watchdog_s=0.5, linger_s=0.0)
 
 
 def _deaf_listener(conn: Any, session: Any, shared: Any, finished: threading.Event, send: Any) -> None:
@@ -88,17 +83,19 @@ def _check_the_record(run: Path, t0: float, t_requested: float) -> None:
     # The loop may already have tripped and ended before the request returned, so no row need
     # begin after it; the record still ends on a tripped row.
     assert rows["tripped"].iloc[-1] == 1.0
-    assert (started_after["tripped"] == 1.0).all(), started_after[["time_s", "command", "written", "tripped"]]
+    assert (started_after["tripped"] == 1.0).all(), started_after[
+        ["time_s", "input_command_v", "input_applied_v", "tripped"]
+    ]
     tripped = rows[rows["tripped"] == 1.0]
     first = tripped.iloc[0]
     # Its command is the safe one: the law was not consulted (the loop saw the e-stop before
     # the sample's read: the plant's safe stop wrote), or, seen before the write, the rig's
     # safe command replaced the law's.
-    assert math.isnan(first["command"]) or first["written"] == 0.0, first
+    assert math.isnan(first["input_command_v"]) or first["input_applied_v"] == 0.0, first
     lo, hi = _rig().input_limits
-    assert lo <= first["written"] <= hi
+    assert lo <= first["input_applied_v"] <= hi
     assert len(tripped) <= 2  # the e-stop ends the run at once: that sample, and the safe row after it
-    assert rows["written"].iloc[-1] == 0.0  # the twin's safe command (0 V: the worm gear holds)
+    assert rows["input_applied_v"].iloc[-1] == 0.0  # the twin's safe command (0 V: the worm gear holds)
     stop = json.loads((run / "stop.json").read_text())
     assert stop["completed"] and stop["reason"] == "e-stop", stop
     assert stop["trip"]["code"] == il.TRIP_ESTOP and stop["trip"]["reason"] == ESTOP_REASON

@@ -106,6 +106,33 @@ def test_runs_are_saved_and_repeat_exactly_from_their_directory(tmp_path: Path) 
         rerun(tmp_path)
 
 
+def test_signals_csv_is_what_pandas_writes(tmp_path: Path) -> None:
+    """The run's CSV writer is pandas' ``to_csv(float_format="%.10g")``, byte for byte."""
+    import io
+
+    import pandas as pd
+
+    from hamlab.sim.result import _csv_text
+
+    def by_pandas(signals: dict[str, np.ndarray]) -> str:
+        buf = io.StringIO()
+        pd.DataFrame(signals).to_csv(buf, index=False, float_format="%.10g")
+        return buf.getvalue()
+
+    odd = {
+        "x": np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1e-300, 5e-324, 1.2345678901234, 1e20, 1.5e11]),
+        "k": np.arange(10, dtype=np.int8),
+        "flag": np.array([True, False] * 5),
+        "f32": np.linspace(0.0, 1.0, 10, dtype=np.float32),
+        "a,b": np.full(10, np.nan),
+    }
+    assert _csv_text(odd) == by_pandas(odd)
+    (rec,) = run_protocol("step", "pid", "twin")
+    path = rec.result.to_csv(tmp_path / "s.csv")
+    header = "".join(f"# {k}: {v}\n" for k, v in rec.result.info.items())
+    assert path.read_text("utf-8") == header + by_pandas(rec.result.signals())
+
+
 def test_on_the_twin_pid_is_worse_and_backstepping_error_grows_with_frequency() -> None:
     bs = {
         f: run_protocol(f"sine-{f}hz", "backstepping", "twin")[0].metrics["max_error_deg"]

@@ -55,7 +55,7 @@ class Client:
         data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
         req = urllib.request.Request(self.base + path, method=method, data=data, headers=headers)
         try:
-            with urllib.request.urlopen(req, timeout=10) as r:
+            with urllib.request.urlopen(req, timeout=30) as r:  # a start waits up to 20 s (START_WAIT_S)
                 payload = r.read()
                 status = r.status
         except urllib.error.HTTPError as e:
@@ -76,7 +76,7 @@ class Client:
 def server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[PanelServer]:
     """A panel whose loop runs in a thread (200 Hz: it shares the GIL with the server and
     the test's clients) or in its own process (``hamlab panel``'s default)."""
-    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0, watchdog_s=0.5, linger_s=0.0)
     panel = Panel(factory, tmp_path / "runs", settings=CALM, loop=request.param)
     srv = PanelServer(panel, "127.0.0.1", 0).start()
     try:
@@ -119,10 +119,12 @@ def test_api_run_reference_gains_estop_and_past_runs(server: PanelServer) -> Non
 
     # move the manual reference: the loop follows (ramped, no trip)
     assert c.call("POST", "/api/reference", {"angle_deg": 10.0})[0] == 200
-    time.sleep(1.5)
     panel = server.panel
     assert panel.session is not None
-    assert abs(panel.session.rows[-1][5] - 0.1745) < 0.01  # the reference reached 10°
+    session = panel.session
+    # ramped at 30°/s: 0.33 s to get there; the loop's own record says when it has
+    _wait(lambda: abs(session.rows[-1][5] - 0.1745) < 0.01, 20.0, "the reference to reach 10°")
+    assert not session.tripped
     assert c.state()["reference"]["angle_deg"] == 10.0
 
     # a gain change shows in the state and is logged
@@ -285,7 +287,11 @@ def test_a_gone_controller_stops_the_run_after_2_s(server: PanelServer) -> None:
 
 
 def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
-    panel = Panel(functools.partial(SimulatedRig, RIG, rate_hz=200.0), tmp_path / "runs", settings=CALM)
+    panel = Panel(
+        functools.partial(SimulatedRig, RIG, rate_hz=200.0, watchdog_s=0.5, linger_s=0.0),
+        tmp_path / "runs",
+        settings=CALM,
+    )
     srv = PanelServer(panel, "127.0.0.1", 0, token="s3cret").start()
     try:
         assert Client(_base(srv), "x").call("GET", "/api/state")[0] == 401
@@ -300,7 +306,7 @@ def test_token_is_required_when_the_server_has_one(tmp_path: Path) -> None:
 def test_closing_the_panel_mid_run_leaves_the_rig_safe(tmp_path: Path, loop: str) -> None:
     """Ctrl-C on ``hamlab panel`` closes the server and the panel: a running session ends
     at the next sample, in the safe state, its record complete."""
-    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0, watchdog_s=0.5, linger_s=0.0)
     panel = Panel(factory, tmp_path / "runs", settings=CALM, loop=loop)
     srv = PanelServer(panel, "127.0.0.1", 0).start()
     c = Client(_base(srv), "operator")
@@ -354,14 +360,21 @@ def test_a_killed_loop_process_is_a_trip_and_the_panel_makes_the_rig_safe(tmp_pa
     """The loop's process dies without finishing (kill -9, a crashing driver): the panel
     reports a hardware trip with the reason, records it in the run's events, and writes
     the safe command from its own process; the next run starts normally."""
-    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0)
+    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=200.0, watchdog_s=0.5, linger_s=0.0)
     panel = Panel(factory, tmp_path / "runs", settings=CALM, loop="process")
     try:
         panel.start("op", {"reference": {"kind": "sine", "amplitude_deg": 10, "frequency_hz": 0.5}})
         _wait(lambda: len(panel.session.rows) > 100, 30.0, "the first samples")  # type: ignore[union-attr]
         pid = panel.snapshot("op")["loop"]["pid"]
         assert panel.snapshot("op")["loop"]["mode"] == "process" and pid != os.getpid()
+        t_kill = time.monotonic()
         os.kill(pid, signal.SIGKILL)
+        while panel.state != "tripped" and time.monotonic() < t_kill + 10.0:
+            time.sleep(0.0005)
+        shown_s = time.monotonic() - t_kill
+        # seen as the loop's process began to exit (the pipe closes only once the kernel has
+        # freed its memory: 0.1-0.3 s here, shown as "running" meanwhile)
+        assert shown_s < 0.05, f"the panel said running for {shown_s * 1e3:.0f} ms after the loop died"
         _wait(lambda: not panel.running, 10.0, "the panel to see the loop's end")
         s = panel.snapshot("op")
         assert s["state"] == "tripped" and s["trip"]["reason"] == "hardware backend failed"
@@ -388,6 +401,7 @@ def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
         _wait(lambda: c.state()["timing"]["samples"] > 200, 30.0, "the first samples")
         s = c.state()
         pid, run_dir = s["loop"]["pid"], Path(s["run_dir"])
+        killed_unix = time.time()
         proc.kill()
         proc.wait(10)
         _wait(lambda: (run_dir / "stop.json").is_file(), 10.0, "the loop to end its run")
@@ -397,9 +411,14 @@ def test_a_killed_panel_process_trips_its_loop_to_safe(tmp_path: Path) -> None:
         assert stop["trip"]["command_after"] == 0.0
         assert any(e["event"] == "panel-gone" for e in _events(run_dir))
         frame = pd.read_csv(run_dir / "signals.csv")
-        assert frame["written"].iloc[-1] == 0.0
+        assert frame["input_applied_v"].iloc[-1] == 0.0
         # the trip ended the run: at most the closing safe row after the tripping sample
         assert len(frame[frame["time_s"] > stop["trip"]["t_s"] + 1.0 / 200.0 + 1e-9]) <= 1
+        # seen as the panel's process began to exit, not when the kernel closed its pipe
+        # (28 controller commands, 147 ms, after the kill): at most 50 ms of them at 200 Hz
+        start = next(e for e in _events(run_dir) if e["event"] == "start")
+        late = frame[(frame["time_s"] > killed_unix - start["unix_s"]) & (frame["tripped"] == 0.0)]
+        assert len(late) <= 10, late[["time_s", "input_applied_v"]]
         _wait(lambda: _process_gone(pid), 10.0, "the loop's process to exit")
 
 

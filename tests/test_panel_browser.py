@@ -33,9 +33,6 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = [
     pytest.mark.realtime,
     pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
-    # Wall-clock tests beside a browser on a shared machine: a failure is rerun twice
-    # before it counts (pytest-rerunfailures; ``-ra`` lists every rerun).
-    pytest.mark.flaky(reruns=2, reruns_delay=1),
 ]
 RIG = load_preset("thesis")
 RATE_HZ = 100.0  # the browser shares the two cores with the loop
@@ -65,7 +62,9 @@ def browser() -> Iterator[Any]:
 
 def _serve(tmp_path: Path, host: str = "127.0.0.1", token: str | None = None) -> PanelServer:
     # the loop in its own process, as ``hamlab panel`` runs it
-    factory = functools.partial(SimulatedRig, RIG, plant="twin", rate_hz=RATE_HZ)
+    factory = functools.partial(
+        SimulatedRig, RIG, plant="twin", rate_hz=RATE_HZ, watchdog_s=0.5, linger_s=0.0
+    )
     panel = Panel(factory, tmp_path / "runs", settings=CALM, loop="process")
     return PanelServer(panel, host, 0, token=token).start()
 
@@ -147,8 +146,8 @@ def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, brow
     assert trip["code"] == 22  # TRIP_ESTOP
     frame = pd.read_csv(run_dir / "signals.csv")
     after = frame[frame["time_s"] > trip["t_s"] + 1.0 / RATE_HZ + 1e-9]
-    assert len(after) <= 1 and (after["written"] == 0.0).all()
-    assert frame["written"].iloc[-1] == 0.0
+    assert len(after) <= 1 and (after["input_applied_v"] == 0.0).all()
+    assert frame["input_applied_v"].iloc[-1] == 0.0
     # a reloaded page lists the run
     page.reload()
     page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
@@ -228,4 +227,4 @@ def test_a_closed_tab_that_controls_stops_the_run_safely(server: PanelServer, br
     assert panel.state == "tripped" and "controlling client was gone" in panel.last_trip()["detail"]  # type: ignore[index]
     events = [json.loads(x) for x in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "controller-gone" for e in events)
-    assert pd.read_csv(run_dir / "signals.csv")["written"].iloc[-1] == 0.0
+    assert pd.read_csv(run_dir / "signals.csv")["input_applied_v"].iloc[-1] == 0.0

@@ -123,7 +123,9 @@ def _serve(tmp_path: Path, plant: str) -> Any:
     # simulated board's watchdogs lenient: these tests are about the page, and chromium
     # shares the machine's two cores with the loop (a 0.5 s stall at a run's first sample
     # tripped a run here on a loaded machine)
-    factory = functools.partial(SimulatedRig, RIG, plant=plant, rate_hz=RATE_HZ)
+    factory = functools.partial(
+        SimulatedRig, RIG, plant=plant, rate_hz=RATE_HZ, watchdog_s=WATCHDOG_S, linger_s=0.0
+    )
     calm = RunnerSettings(watchdog_s=WATCHDOG_S, max_missed_in_window=100)
     panel = Panel(factory, tmp_path / "runs", settings=calm, loop="process")
     return PanelServer(panel, "127.0.0.1", 0).start()

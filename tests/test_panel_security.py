@@ -47,7 +47,7 @@ FEW_KB = 8192
 
 
 def _factory(plant: str = "twin") -> Any:
-    return functools.partial(SimulatedRig, RIG, plant=plant, rate_hz=200.0)
+    return functools.partial(SimulatedRig, RIG, plant=plant, rate_hz=200.0, watchdog_s=0.5, linger_s=0.0)
 
 
 class _PortThatCannotOpen(SimulatedRig):
@@ -134,6 +134,11 @@ def _start(srv: PanelServer, body: Any = None, client: str = "op") -> dict[str, 
         timeout=60.0,  # a first run in a fresh process may compile its parts first
     )
     assert status == 200, reply
+    # sampling: the loop looks at the e-stop's slot from its first read on (an e-stop during
+    # the warm-up is answered once the loop reads, which on a loaded machine can be late)
+    _wait(
+        lambda: srv.panel.session is not None and len(srv.panel.session.rows) > 20, 60.0, "the first samples"
+    )
     return reply  # type: ignore[no-any-return]
 
 
@@ -421,13 +426,17 @@ def test_the_cli_estops_and_resets_a_running_panel_as_the_client_in_control(serv
     assert done.exit_code == 0 and "e-stop: tripped" in done.output, done.output
     _wait(lambda: not panel.running, 10.0, "the run to end")
     # "op" (who started the run) holds control: another client's reset is refused, in one line
+    # op is still there: a call keeps its control (unheard of for 2 s, an idle panel frees it)
+    assert _call(port, "POST", "/api/claim", {})[0] == 200
     refused = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "terminal"])
     assert refused.exit_code == 1 and "refused (403)" in refused.output and "Traceback" not in refused.output
     assert panel.estop_latched
     done = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "op"])
     assert done.exit_code == 0 and "reset by op" in done.output and "idle" in done.output, done.output
     assert not panel.estop_latched and _call(port, "GET", "/api/state")[1]["state"] == "idle"
-    events = [json.loads(x) for x in (panel.out / "panel-events.jsonl").read_text().splitlines()]
+    events_file = panel.out / "panel-events.jsonl"
+    _wait(lambda: events_file.read_text().count("\n") >= 2, 5.0, "the reset's record")
+    events = [json.loads(x) for x in events_file.read_text().splitlines()]
     assert [(e["event"], e["client"]) for e in events] == [("estop", "terminal"), ("reset", "op")]
     again = runner.invoke(cli, ["panel-reset", "--url", url, "--as", "op"])
     assert again.exit_code == 1 and "refused (409)" in again.output and "nothing to reset" in again.output

@@ -46,7 +46,7 @@ EXPECTED = {
     "leak": {il.TRIP_LEAK},
     "overpressure": {il.TRIP_LEAK, il.TRIP_PRESSURE_BICEPS},
     "loop-stall": {il.TRIP_WATCHDOG, il.TRIP_OVERRUN},
-    "disconnect": {il.TRIP_HARDWARE},
+    "disconnect": {il.TRIP_LINK},
 }
 
 
@@ -54,6 +54,8 @@ EXPECTED = {
 #: trip them by accident (the tests of those two set their own): a 0.5 s watchdog, and no
 #: overrun trip (more than 100 misses in a window of 100 cannot happen).
 CALM = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
+#: The simulated board's own watchdog, as generous (its own tests are in test_sim_board.py).
+BOARD_CALM_S = 0.5
 
 #: Wall-clock tests (``pytest -m "not realtime"`` leaves them out); no reruns: a safety test
 #: that fails only sometimes is a defect to find, not to retry.
@@ -76,7 +78,7 @@ def test_every_fault_trips_to_the_safe_state_inside_the_limits(
         # a 1 s stall against a 0.2 s watchdog: far beyond a loaded machine's own stalls
         monkeypatch.setattr(simulated, "STALL_S", 1.0)
         settings = RunnerSettings(watchdog_s=0.2, max_missed_in_window=100)
-    rig = SimulatedRig(RIG, faults=(Fault(kind, fault_at),), rate_hz=500.0)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, faults=(Fault(kind, fault_at),), rate_hz=500.0)
     with rig:
         res = _session(rig, 6.0, tmp_path / "run", settings=settings).run()
         if kind == "disconnect":  # the host cannot reach it: it says so (the device's watchdog acts)
@@ -100,18 +102,18 @@ def test_every_fault_trips_to_the_safe_state_inside_the_limits(
     assert any(e["event"] == "trip" and e["reason"] == res.trip.reason for e in events)
     frame = pd.read_csv(d / "signals.csv")
     assert len(frame) == res.rows_logged
-    assert kind == "disconnect" or frame["written"].iloc[-1] == 0.0
+    assert kind == "disconnect" or frame["input_applied_v"].iloc[-1] == 0.0
 
 
 def test_detection_is_within_one_period_of_the_fault_becoming_detectable(tmp_path: Path) -> None:
     """A NaN reading or a spike is detectable at the first sample it appears in."""
     for kind in ("sensor-dropout", "sensor-spike"):
-        rig = SimulatedRig(RIG, faults=(Fault(kind, 1.0),), rate_hz=500.0)
+        rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, faults=(Fault(kind, 1.0),), rate_hz=500.0)
         with rig:
             res = _session(rig, 3.0).run()
         assert res.trip is not None and 1.0 - 0.01 <= res.trip.t_s <= 1.0 + 2 * 0.002 + 0.01
         frame = res.frame()
-        written = frame["written"].to_numpy()
+        written = frame["input_applied_v"].to_numpy()
         tripped = frame["tripped"].to_numpy() != 0
         # The safe stop's controlled phase follows the trip, then the run ends at 0 V.
         first = int(np.argmax(tripped))
@@ -122,13 +124,13 @@ def test_detection_is_within_one_period_of_the_fault_becoming_detectable(tmp_pat
 
 def test_the_safe_state_on_every_exit_path() -> None:
     # An exception inside the rig's context.
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with pytest.raises(RuntimeError), rig:
         rig.write(6.0)
         raise RuntimeError("boom")
     assert rig.last_command == 0.0 and rig.state == "finalized"
     # KeyboardInterrupt inside the context.
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with pytest.raises(KeyboardInterrupt), rig:
         rig.write(-6.0)
         raise KeyboardInterrupt
@@ -138,7 +140,7 @@ def test_the_safe_state_on_every_exit_path() -> None:
     # plant's safe stop, and the run ends at the safe command (the exception does not leave
     # the rig in whatever state its last command put it).
     ctrl = make_controller("pid", RIG, "twin")
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     calls = {"n": 0}
     original = ctrl.step_vector
 
@@ -158,7 +160,7 @@ def test_the_safe_state_on_every_exit_path() -> None:
 
 
 def test_estop_from_another_thread_ends_the_run_safely() -> None:
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with rig:
         s = _session(rig, 10.0)
 
@@ -192,7 +194,7 @@ def test_a_loop_that_cannot_keep_its_rate_trips() -> None:
 
 def test_a_wall_clock_run_tracks_like_the_same_run_in_virtual_time() -> None:
     duration = 10.0
-    rig = SimulatedRig(RIG, rate_hz=500.0)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, rate_hz=500.0)
     with rig:
         res = _session(rig, duration, transient_s=5.0).run()
         assert rig.last_command == rig.safe_command() == 0.0  # a normal end is safe too
@@ -254,7 +256,7 @@ def test_sigterm_stops_the_run_with_a_stop_document_and_exit_3(tmp_path: Path) -
     assert data["trip"]["code"] == il.TRIP_SIGNAL and "SIGTERM" in data["trip"]["detail"]
     stop = json.loads((out / "stop.json").read_text())
     assert stop["completed"] and stop["reason"] == "signal"
-    assert pd.read_csv(out / "signals.csv")["written"].iloc[-1] == 0.0
+    assert pd.read_csv(out / "signals.csv")["input_applied_v"].iloc[-1] == 0.0
 
 
 def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -301,7 +303,7 @@ def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.Capture
     assert (tmp_path / "cmp" / "compare_runs.png").stat().st_size > 10_000
     assert main([*args, "--out", str(tmp_path / "b"), "--fault", "disconnect@0.5"]) == 3
     data = json.loads(capsys.readouterr().out)
-    assert data["trip"]["reason"] == "hardware backend failed" and data["trip"]["t_s"] >= 0.5
+    assert data["trip"]["reason"] == "the link to the rig was lost" and data["trip"]["t_s"] >= 0.5
     assert "latency_s" in data["trip"]
     assert main([*args, "--fault", "nonsense@1"]) == 1
     assert "unknown kind 'nonsense'" in capsys.readouterr().err
@@ -309,7 +311,9 @@ def test_cli_rig_run_json_and_exit_status(tmp_path: Path, capsys: pytest.Capture
 
 
 def test_preflight_and_zero_on_the_simulated_rig(capsys: pytest.CaptureFixture[str]) -> None:
-    rig = SimulatedRig(RIG)
+    # 200 Hz: the rate check's own tests are in test_rig_preflight.py (1 kHz asks a sample
+    # to cost at most 0.5 ms at p99, which a loaded test machine can miss)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, rate_hz=200.0)
     with rig:
         checks = preflight(rig)
     assert all(ok for _, ok, _ in checks), checks
@@ -317,13 +321,13 @@ def test_preflight_and_zero_on_the_simulated_rig(capsys: pytest.CaptureFixture[s
         "angle readings finite",
         "actuator answers a test pulse in the right direction",
     }
-    stalled = SimulatedRig(RIG, faults=(Fault("actuator-stall", 0.0),))
+    stalled = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, faults=(Fault("actuator-stall", 0.0),))
     with stalled:
         stalled.mark_start()
         assert not dict((n, ok) for n, ok, _ in preflight(stalled))[
             "actuator answers a test pulse in the right direction"
         ]
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     rig.configure()
     assert abs(zero_offset_rad(rig)) < 1e-3
     rig.close()
@@ -337,8 +341,8 @@ def test_bad_faults_and_rates_are_one_line() -> None:
     with pytest.raises(ConfigError, match="seconds"):
         Fault.parse("leak@-1")
     with pytest.raises(ConfigError, match="no oil lines"):
-        SimulatedRig(RIG, plant="thesis", faults=(Fault("leak", 0.0),))
-    rig = SimulatedRig(RIG)
+        SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, plant="thesis", faults=(Fault("leak", 0.0),))
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with rig, pytest.raises(ConfigError, match="--rate"):
         RigSession(rig, make_controller("pid", RIG, "twin"), SINE, duration_s=1.0, rate_hz=1e6)
 
@@ -367,7 +371,7 @@ def test_a_serial_rig_file_runs_the_microcontroller_backend(
 
 
 def test_an_estop_before_the_first_sample_is_the_operators_stop() -> None:
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with rig:
         s = _session(rig, 5.0)
         s.estop()  # e.g. pressed while the parts were still warming up
@@ -389,7 +393,7 @@ def test_a_failing_warm_up_leaves_the_rig_safe_and_the_process_as_it_was(tmp_pat
 
     object.__setattr__(ctrl, "warm_up", broken)
     switch, gc_on = sys.getswitchinterval(), gc.isenabled()
-    rig = SimulatedRig(RIG)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S)
     with rig, pytest.raises(RuntimeError, match="compile"):
         RigSession(rig, ctrl, SINE, duration_s=1.0, settings=CALM, out=tmp_path / "run").run()
     assert rig.last_command == 0.0
@@ -403,7 +407,7 @@ def test_real_time_priority_and_locked_memory_end_with_the_run() -> None:
     goes on (the panel) must not keep it, or every thread and process it starts (a browser)
     inherits it and competes with the next run's loop at the same priority."""
     before = os.sched_getscheduler(0)
-    rig = SimulatedRig(RIG, plant="thesis", rate_hz=500.0)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, plant="thesis", rate_hz=500.0)
     ctrl = make_controller("backstepping", RIG, "thesis")
     settings = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100, realtime_priority=True)
     seen: list[int] = []
@@ -430,12 +434,12 @@ def test_mpc_runs_on_the_rig_at_its_own_period() -> None:
     """MPC is designed for 20 ms; on a 500 Hz rig loop it used to be forced to 2 ms, where its
     QP does not converge: NaN at the first sample, a trip. It now runs every 10th sample
     (the controller owns its period), the interlocks and checks at every sample."""
-    rig = SimulatedRig(RIG, plant="thesis", rate_hz=500.0)
+    rig = SimulatedRig(RIG, watchdog_s=BOARD_CALM_S, plant="thesis", rate_hz=500.0)
     ctrl = make_controller("mpc", RIG, "thesis")
     with rig:
         res = RigSession(rig, ctrl, SINE, duration_s=2.0, settings=CALM).run()
     assert res.trip is None, res.trip.message()  # type: ignore[union-attr]
-    written = res.frame()["written"].to_numpy()[:-1]
+    written = res.frame()["input_applied_n"].to_numpy()[:-1]
     steps = np.count_nonzero(np.diff(written))
     assert steps <= len(written) // 10 + 1  # a new command every 10th sample at most
     assert res.metrics["max_error_deg"] < 5.0

@@ -162,7 +162,7 @@ def test_tracking_through_the_emulator_is_within_twice_the_simulated_rigs(
     cascade trips the biceps line's 2.0 MPa rating at t = 2.5 s through the emulator, at
     200 and 500 Hz: the pressure reading's ADC quantisation takes it over the limit the
     exact simulated pressure stays under, so PID is used here.)"""
-    sim = _track(SimulatedRig(rig, plant="twin", rate_hz=TRACK_RATE_HZ), None)
+    sim = _track(SimulatedRig(rig, plant="twin", rate_hz=TRACK_RATE_HZ, watchdog_s=0.5), None)
     with Emulator(rig) as emu:
         ser = _track(
             SerialRig(emu.port, rig, rate_hz=TRACK_RATE_HZ, telemetry_timeout_s=0.25), tmp_path / "run"

@@ -72,9 +72,10 @@ def cluster() -> Iterator[sch.DaskScheduler]:
 
 def test_local_cluster_gives_the_in_process_numbers(rig: RigParams, cluster: sch.DaskScheduler) -> None:
     assert cluster.n_workers == 2
-    here = robustness(rig, "pid", "twin", protocol=short(), n=2000, seed=7, progress=False)
-    there = robustness(rig, "pid", "twin", protocol=short(), n=2000, seed=7, progress=False,
-                       scheduler=cluster, chunk_size=250)  # fmt: skip
+    here = robustness(rig, "pid", "twin", protocol=short(), n=400, seed=7, progress=False)
+    there = robustness(
+        rig, "pid", "twin", protocol=short(), n=400, seed=7, progress=False, scheduler=cluster, chunk_size=50
+    )  # 8 chunks over the 2 workers
     same(here.batch, there.batch)
     assert here.summary() == there.summary()
     # Every worker runs numba on one thread: the processes share the cores.

@@ -198,7 +198,14 @@ def _serve(
 
     require_bokeh()  # the install hint before anything else
     HostAllowList(host, allow_hosts)  # a bad --allow-host fails here, in one line
-    factory = RigFactory.from_command(backend, rig_file, preset, plant, rate_hz=rate)
+    factory = RigFactory.from_command(
+        backend,
+        rig_file,
+        preset,
+        plant,
+        rate_hz=rate,
+        watchdog_s=None if watchdog_ms is None else watchdog_ms / 1e3,
+    )
     factory()  # a bad --backend fails here, in one line
     settings = runner_settings(watchdog_ms, max_missed, realtime)
     token = None if host in LOCAL_HOSTS else secrets.token_urlsafe(24)

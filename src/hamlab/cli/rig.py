@@ -95,7 +95,8 @@ _WATCHDOG = click.option(
     type=click.FloatRange(1.0, 10_000.0),
     default=None,
     metavar="MS",
-    help="Trip when no sample completes for this long [default: 5 periods, at least 20 ms].",
+    help="Trip when no sample completes for this long [default: 5 periods, at least 20 ms]; on "
+    "the sim backend the simulated board's own watchdog too [default: at least 50 ms].",
 )
 _MAX_MISSED = click.option(
     "--max-missed",
@@ -131,21 +132,35 @@ class RigFactory:
     plant: str
     rate_hz: float | None = None
     set_fields: tuple[dict[str, Any], list[str]] = field(default_factory=lambda: ({}, []))
+    watchdog_s: float | None = None  # the simulated board's (the sim backend only)
 
     @classmethod
     def from_command(
-        cls, backend: str, rig_file: str, preset: str, plant: str, rate_hz: float | None = None
+        cls,
+        backend: str,
+        rig_file: str,
+        preset: str,
+        plant: str,
+        rate_hz: float | None = None,
+        watchdog_s: float | None = None,
     ) -> RigFactory:
         ctx = click.get_current_context(silent=True)
         sets: tuple[dict[str, Any], list[str]] = ctx.meta.get("hamlab.set", ({}, [])) if ctx else ({}, [])
         _refuse_unread_rig_file(backend, rig_file)  # here, where the command's options are known
-        return cls(backend, rig_file, preset, plant, rate_hz, sets)
+        return cls(backend, rig_file, preset, plant, rate_hz, sets, watchdog_s)
 
     def __call__(self) -> Any:
         ctx = click.Context(click.Command("hamlab"))
         ctx.meta["hamlab.set"] = self.set_fields
         with ctx:  # load_rig reads the --set fields from the current context
-            return _make_rig(self.backend, self.rig_file, self.preset, self.plant, rate_hz=self.rate_hz)
+            return _make_rig(
+                self.backend,
+                self.rig_file,
+                self.preset,
+                self.plant,
+                rate_hz=self.rate_hz,
+                watchdog_s=self.watchdog_s,
+            )
 
 
 def _refuse_unread_rig_file(backend: str, rig_file: str) -> None:
@@ -200,8 +215,12 @@ def _make_rig(
     plant: str,
     faults: tuple[str, ...] = (),
     rate_hz: float | None = None,
+    watchdog_s: float | None = None,
 ) -> Any:
-    """The rig a --backend names (one line for a bad name, a missing driver, bad wiring)."""
+    """The rig a --backend names (one line for a bad name, a missing driver, bad wiring).
+
+    ``watchdog_s`` (``--watchdog``) is also the simulated board's command watchdog on the sim
+    backend; real boards keep the one their firmware or rig file sets."""
     from hamlab.cli._common import load_rig as load_preset  # the preset with --set
     from hamlab.errors import ConfigError
 
@@ -212,9 +231,13 @@ def _make_rig(
         from hamlab.rig.simulated import Fault, SimulatedRig
 
         fs = tuple(Fault.parse(f) for f in faults)
-        if rate_hz is None:
-            return SimulatedRig(load_preset(preset), plant=plant, faults=fs)
-        return SimulatedRig(load_preset(preset), plant=plant, faults=fs, rate_hz=rate_hz)
+        return SimulatedRig(
+            load_preset(preset),
+            plant=plant,
+            faults=fs,
+            rate_hz=SimulatedRig.DEFAULT_RATE_HZ if rate_hz is None else rate_hz,
+            watchdog_s=watchdog_s,
+        )
     if backend == "nidaqmx":
         from hamlab.rig.ni import NiDaqRig
 
@@ -326,7 +349,9 @@ def run_cmd(
     run_s = duration if duration is not None else proto.duration_s
     if backend == "sim":  # elsewhere faults are refused by _make_rig
         _check_fault_times(faults, run_s, "--duration" if duration is not None else f"protocol {proto.name}")
-    the_rig = _make_rig(backend, rig_file, preset, plant, faults, rate)
+    the_rig = _make_rig(
+        backend, rig_file, preset, plant, faults, rate, None if watchdog_ms is None else watchdog_ms / 1e3
+    )
     if out is None:
         out = Path("runs") / f"rig-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S%f')}"
     ctrl = make_controller(controller, the_rig.params, the_rig.plant_kind)

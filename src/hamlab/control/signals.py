@@ -77,3 +77,13 @@ def as_reference_vector(reference: ReferenceSample | npt.ArrayLike) -> FloatArra
     if v.size < N_REFERENCE:
         v = np.concatenate([v, np.zeros(N_REFERENCE - v.size)])
     return v
+
+
+def input_column(kind: str, unit: str) -> str:
+    """The name every record (a simulation's, a rig run's) gives the input's ``kind``
+    ("command": what the law asked; "applied": what went out) in ``unit``:
+    ``input_applied_v`` for volts, ``_n`` for the thesis's force U, ``_m`` for a rod
+    position."""
+    if kind not in ("command", "applied"):
+        raise ValueError(f"input column kind {kind!r}: expected 'command' or 'applied'")
+    return f"input_{kind}_{unit.lower()}"

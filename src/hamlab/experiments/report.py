@@ -213,8 +213,13 @@ def reproduce_thesis(
 
     # Beyond the thesis: every controller on the same plant, a frequency sweep, robustness.
     controllers = ["backstepping", "adaptive", "pid"]
-    comparison = {
-        p: [run_protocol(p, c, "twin", rig=rig, out=runs_dir)[0] for c in controllers]
+    done = {
+        ("sine-0.1hz", "backstepping"): bs1,
+        ("sine-0.2hz", "backstepping"): bs2,
+        ("sine-0.1hz", "pid"): pid1,
+    }
+    comparison = {  # the runs above are these very runs (same protocol, rig and seed): not run twice
+        p: [done.get((p, c)) or run_protocol(p, c, "twin", rig=rig, out=runs_dir)[0] for c in controllers]
         for p in ("sine-0.1hz", "sine-0.2hz")
     }
     overlay_plot(

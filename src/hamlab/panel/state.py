@@ -209,6 +209,7 @@ class Panel:
         self.params = self._rig.params
         self.plant_kind = self._rig.plant_kind
         self.backend = self._rig.kind
+        self._backend_type: type[Rig] = type(self._rig)
         self.controller: Controller = make_controller("backstepping", self.params, self.plant_kind)
         #: The changes made to the controller since it was chosen (a process run rebuilds it).
         self._changes: dict[str, Any] = {}
@@ -528,20 +529,21 @@ class Panel:
         if self.loop == "process":
             self._warm_next()
 
-    @staticmethod
-    def _spawn() -> ProcessSession:
-        """A new loop process. From the main thread it is spawned with SIGINT ignored, which
-        the child keeps (Python installs no KeyboardInterrupt handler over an ignored
-        SIGINT): a Ctrl-C while it imports prints no traceback, and its run still trips on
-        SIGINT (the runner installs its own handler for the run)."""
+    def _spawn(self) -> ProcessSession:
+        """A new loop process, warming the backend's parts while it waits
+        (:meth:`~hamlab.rig.base.Rig.prepare_process`). From the main thread it is spawned
+        with SIGINT ignored, which the child keeps (Python installs no KeyboardInterrupt
+        handler over an ignored SIGINT): a Ctrl-C while it imports prints no traceback, and
+        its run still trips on SIGINT (the runner installs its own handler for the run)."""
+        prepare = self._backend_type.prepare_process
         if threading.current_thread() is not threading.main_thread():
-            return ProcessSession()
+            return ProcessSession(prepare=prepare)
         previous = signal.getsignal(signal.SIGINT)
         if previous is None:  # a handler not set from Python: leave it alone
-            return ProcessSession()
+            return ProcessSession(prepare=prepare)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
-            return ProcessSession()
+            return ProcessSession(prepare=prepare)
         finally:
             signal.signal(signal.SIGINT, previous)
 

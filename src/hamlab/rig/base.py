@@ -26,6 +26,7 @@ from __future__ import annotations
 import abc
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -132,6 +133,17 @@ class Rig(abc.ABC):
     def mark_start(self) -> None:  # noqa: B027 (optional hook)
         """The run's first sample is about to be taken (the simulated rig times its faults
         from here)."""
+
+    @classmethod  # noqa: B027 (optional hook)
+    def prepare_process(cls) -> None:
+        """Warm, in a fresh process, what this backend's first rig there will need (the
+        panel's loop process calls it while it waits for a run; default: nothing)."""
+
+    def record_truth(self, directory: str | Path) -> Path | None:
+        """Record the plant's true state beside the run's record, where the backend knows it
+        (the simulated rig's board writes ``truth.csv``); the file, or None (hardware: the
+        truth is what the sensors say)."""
+        return None
 
     def guarantees(self) -> Guarantees:
         """What this backend promises when the host fails (override per backend)."""

@@ -73,6 +73,7 @@ import functools
 import json
 import math
 import multiprocessing as mp
+import os
 import queue
 import signal
 import threading
@@ -98,10 +99,14 @@ from hamlab.sim.references import Reference
 FloatArray = npt.NDArray[np.float64]
 
 N_COLUMNS = len(COLUMNS)
-#: Header slots: rows ever written, missed deadlines, the clock's t0, last command, and
-#: from ``_H_ESTOP`` the four of the e-stop's slot (:class:`EstopSlot`).
-_H_ROWS, _H_MISSED, _H_T0, _H_COMMAND, _H_ESTOP = 0, 1, 2, 3, 4
-_HEADER = 8
+#: Header slots: rows ever written, missed deadlines, the clock's t0, last command, from
+#: ``_H_ESTOP`` the four of the e-stop's slot (:class:`EstopSlot`), and the panel's
+#: heartbeat (monotonic s, written every millisecond by its liveness thread).
+_H_ROWS, _H_MISSED, _H_T0, _H_COMMAND, _H_ESTOP, _H_PANEL_BEAT = 0, 1, 2, 3, 4, 8
+_HEADER = 10
+#: A panel heartbeat older than this (s) has the loop look whether the panel's process
+#: is exiting (it is read only then: a late heartbeat alone is a busy panel, not a gone one).
+_PANEL_STALE_S = 0.003
 #: How often a wait for the loop's latch looks at the shared state (s).
 _LATCH_POLL_S = 2e-4
 #: The pipe's e-stop message, pickled once.
@@ -225,17 +230,39 @@ class _EstopPoll:
     the wrapped I/O's (the runner's logger reads its timings).
     """
 
-    def __init__(self, io: Any, session: RigSession, slot: EstopSlot) -> None:
+    def __init__(
+        self, io: Any, session: RigSession, slot: EstopSlot, header: FloatArray | None = None
+    ) -> None:
         self._io = io
         self._session = session
         self._slot = slot
         self._cells = slot.cells
+        self._header = header
+        self._panel = os.getppid()
 
     def read(self, t_s: float) -> FloatArray:
         c = self._cells
         if c[0] != c[2]:
             self._latch()
+        h = self._header
+        if h is not None and time.monotonic() - h[_H_PANEL_BEAT] > _PANEL_STALE_S and _exiting(self._panel):
+            self._panel_gone()
         return cast(FloatArray, self._io.read(t_s))
+
+    def _panel_gone(self) -> None:
+        """The panel's process is exiting (seen before its pipe closes, which the kernel
+        does only after freeing its memory): the e-stop's latch, as the pipe's end makes."""
+        s = self._session
+        self._header = None  # once
+        first = not s.interlocks.tripped
+        now = time.monotonic()
+        t0 = s.clock.t0
+        s.interlocks.trip_external(now - t0 if t0 == t0 else 0.0, il.TRIP_ESTOP)
+        if first and not s.detail:
+            s.detail = PANEL_GONE
+            if s.recorder is not None:
+                s.recorder.event("panel-gone", s._now_rel(), message=PANEL_GONE)
+        s.clock.stop = True
 
     def write(self, command: float) -> None:
         c = self._cells
@@ -259,9 +286,10 @@ class _EstopPoll:
         return getattr(self._io, name)
 
 
-def _watch_estop(session: RigSession, slot: EstopSlot) -> None:
-    """Have the session's loop act on ``slot`` (before :meth:`RigSession.run`)."""
-    session.io = cast(Any, _EstopPoll(session.io, session, slot))
+def _watch_estop(session: RigSession, slot: EstopSlot, header: FloatArray | None = None) -> None:
+    """Have the session's loop act on ``slot`` (before :meth:`RigSession.run`), and, given
+    the shared ``header``, on the panel's process exiting."""
+    session.io = cast(Any, _EstopPoll(session.io, session, slot, header))
 
 
 class _Outbox:
@@ -520,11 +548,15 @@ def _with_detail(ev: TripEvent, detail: str) -> TripEvent:
 
 
 # -- in a child process -------------------------------------------------------------------
-def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
+def _child_main(conn: Connection, raw: Any, capacity: int, prepare: Callable[[], None] | None = None) -> None:
     """The child: import everything, say ready, take one job, run it, report, exit."""
     # warm imports while the operator chooses (the loop's first sample must not wait)
     import hamlab.control.registry
     import hamlab.rig.simulated  # noqa: F401
+
+    if prepare is not None:  # the backend's own warm-up (Rig.prepare_process)
+        with contextlib.suppress(Exception):  # an optimisation: the run itself says what fails
+            prepare()
 
     # Ctrl-C reaches the whole process group: the run's own handler (RigSession.run) trips
     # on it; an idle or finishing child leaves it to the panel, which then closes it.
@@ -561,7 +593,7 @@ def _child_main(conn: Connection, raw: Any, capacity: int) -> None:
         view[:] = state
         session.interlocks.state = view  # the loop latches trips where the panel reads them
         session.rows = _SharedRowBuffer(round(120.0 * session.rate_hz), shared, session)
-        _watch_estop(session, shared.estop)  # the e-stop's own path, checked by the loop itself
+        _watch_estop(session, shared.estop, shared.header)  # the e-stop's own path, and the panel's life
     except BaseException as exc:
         if rig is not None:
             rig.close()
@@ -614,8 +646,8 @@ def _listen(
                 continue
             msg = conn.recv()
         except (EOFError, OSError):
-            if not finished.is_set():  # the panel's process is gone: nobody is watching
-                detail = "the panel's process is gone"
+            if not finished.is_set() and session.detail != PANEL_GONE:  # nobody is watching
+                detail = PANEL_GONE
                 if session.recorder is not None:
                     session.recorder.event("panel-gone", session._now_rel(), message=detail)
                 session.trip(il.TRIP_ESTOP, detail=detail)
@@ -643,19 +675,48 @@ def _listen(
         shared.header[_H_COMMAND] = session.rig.last_command
 
 
+def _exiting(pid: int | None) -> bool:
+    """Whether process ``pid`` is exiting or gone (Linux: ``/proc/PID/stat``'s state is a
+    zombie, or its flags have PF_EXITING, set as a fatal signal is taken). False where
+    there is no /proc: the pipe's end then tells."""
+    if pid is None or not _HAVE_PROC:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+    fields = data[data.rindex(b")") + 2 :].split()
+    return fields[0] in (b"Z", b"X", b"x") or bool(int(fields[6]) & _PF_EXITING)
+
+
+#: The trip's detail when the panel's process is gone.
+PANEL_GONE = "the panel's process is gone"
+#: The kernel's task flag for a process in exit (include/linux/sched.h).
+_PF_EXITING = 0x4
+_HAVE_PROC = os.path.isdir("/proc/self")
+
+
 class ProcessSession:
     """A :class:`RigSession` in a child process (see the module docstring).
 
     Create it ahead of time (it spawns and warms the child), then :meth:`start` a job.
+    ``prepare`` (picklable: the backend's :meth:`~hamlab.rig.base.Rig.prepare_process`)
+    runs in the child while it waits.
     """
 
-    def __init__(self, capacity: int = RING_ROWS) -> None:
+    def __init__(self, capacity: int = RING_ROWS, prepare: Callable[[], None] | None = None) -> None:
         ctx = mp.get_context("spawn")
         self._raw = SharedTelemetry.allocate(ctx, capacity)
         self._shared = SharedTelemetry(self._raw, capacity)
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
-            target=_child_main, args=(child, self._raw, capacity), name="hamlab-rig-loop", daemon=True
+            target=_child_main,
+            args=(child, self._raw, capacity, prepare),
+            name="hamlab-rig-loop",
+            daemon=True,
         )
         self._proc.start()
         child.close()
@@ -673,6 +734,7 @@ class ProcessSession:
         #: Commands to the child, sent in order by a thread of their own (started with the job).
         self._outbox = _Outbox("hamlab-loop-commands")
         self._reader: threading.Thread | None = None
+        self._gone_lock = threading.Lock()
         self._started = False
 
     def start(self, job: SessionJob, *, rate_hz: float, input_unit: str) -> None:
@@ -687,6 +749,7 @@ class ProcessSession:
             self._conn.send(("job", job))  # first: the outbox's thread, which starts now, sends the rest
         self._outbox.start()
         self._reader.start()
+        threading.Thread(target=self._watch_liveness, name="hamlab-loop-liveness", daemon=True).start()
 
     # -- the pipe -----------------------------------------------------------------------
     def _send(self, *msg: Any) -> None:
@@ -714,7 +777,7 @@ class ProcessSession:
                     self._trip_final = s["trip"]
                     self.result = RigRunResult(
                         s["metrics"], s["timing"], s["trip"], s["rows_logged"], s["out"],
-                        s["stopped_by"], self.rows.window(),
+                        s["stopped_by"], self.rows.window(), self.input_unit,
                     )  # fmt: skip
                     finished = True
                     break
@@ -724,25 +787,61 @@ class ProcessSession:
                     break
         except (EOFError, OSError):
             pass
-        self._proc.join(5.0)
-        if not finished:
+        if not finished:  # its exit code, for the record (it is exiting: the pipe closed)
+            self._proc.join(5.0)
             self._child_died()
+        # A finished child may still be exiting for a while (a simulated board's truth file
+        # lingers 3 s); the run is over: close() reaps it.
 
     def _child_died(self) -> None:
-        code = self._proc.exitcode
-        self.error = (
+        self._declare_gone()
+        assert self._trip_final is not None
+        self.error = self._gone_message(self._proc.exitcode)  # now reaped: its exit code
+        job = self._job
+        if job is not None:
+            self._record_and_make_safe(job, self._trip_final.t_s)
+        self._trip_final = dataclasses.replace(
+            self._trip_final, command_after=self.last_command, detail=self.error
+        )
+
+    @staticmethod
+    def _gone_message(code: int | None) -> str:
+        return (
             f"the loop's process ended without finishing (exit code {code}); "
             "the rig was made safe from the panel's process"
         )
-        t_s = self._t_rel()
-        job = self._job
-        if job is not None:
-            self._record_and_make_safe(job, t_s)
-        reason, _, _ = il.REASONS[il.TRIP_HARDWARE]
-        self._trip_final = TripEvent(
-            t_s=t_s, code=il.TRIP_HARDWARE, reason=reason, signal="", value=math.nan,
-            limit=math.nan, unit="", command_after=self.last_command, detail=self.error,
-        )  # fmt: skip
+
+    def _declare_gone(self) -> None:
+        """The loop's process is gone: its trip, shown at once (making the rig safe from
+        here may take seconds: a fresh rig is made and configured; its command then)."""
+        with self._gone_lock:
+            if self._trip_final is not None:
+                return
+            self.error = self._gone_message(self._proc.exitcode)
+            reason, _, _ = il.REASONS[il.TRIP_HARDWARE]
+            self._trip_final = TripEvent(
+                t_s=self._t_rel(), code=il.TRIP_HARDWARE, reason=reason, signal="", value=math.nan,
+                limit=math.nan, unit="", command_after=math.nan, detail=self.error,
+            )  # fmt: skip
+
+    def _watch_liveness(self) -> None:
+        """Tell a dying loop process from a late one without waiting for its pipe: the
+        kernel closes a killed process's pipe only after freeing its memory (25-300 ms
+        measured), but marks it exiting at once. While the loop's rows advance nothing is
+        read; once none has come for a period, the process's state is looked at
+        (:func:`_exiting`), every millisecond, until the run ends."""
+        period = 1.0 / self.rate_hz if self.rate_hz > 0 else 0.005
+        header = self._shared.header
+        seen, seen_at = self._shared.rows_written, time.monotonic()
+        while self._reader is not None and self._reader.is_alive() and self._trip_final is None:
+            header[_H_PANEL_BEAT] = time.monotonic()  # the panel's own heartbeat, for the loop
+            time.sleep(0.001)
+            now, rows = time.monotonic(), self._shared.rows_written
+            if rows != seen:
+                seen, seen_at = rows, now
+            elif now - seen_at > period and _exiting(self._proc.pid):
+                self._declare_gone()
+                return
 
     def _record_and_make_safe(self, job: SessionJob, t_s: float) -> None:
         if job.out is not None and (job.out / "events.jsonl").is_file():
@@ -839,11 +938,13 @@ class ProcessSession:
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop any run, wait for the child, terminate it if it will not end."""
-        self.stop()
-        self.join(timeout_s)
-        if not self._started:
+        if self._started:
+            self.stop()
+            self.join(timeout_s)
+        else:  # an idle child (a spare) ends on the closed pipe: nothing to wait for first
+            self._outbox.close(1.0)
             with contextlib.suppress(OSError):
-                self._conn.close()  # an idle child ends on the closed pipe
+                self._conn.close()
         self._proc.join(timeout_s)
         if self._proc.is_alive():  # SIGTERM: its handler trips the rig to safe
             self._proc.terminate()

@@ -29,9 +29,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hamlab.control.signals import input_column
 from hamlab.errors import ConfigError
 
-#: Columns of ``signals.csv`` (SI; the units are in the names).
+#: The record's columns by position (each row the loop logs is a tuple in this order).
+#: ``command`` is the law's command, ``written`` what the backend wrote (what went out);
+#: in ``signals.csv`` both are named with the input's unit, as the simulation's records
+#: name them (:func:`record_columns`). SI; the units are in the names.
 COLUMNS = (
     "time_s",
     "lateness_s",
@@ -52,6 +56,14 @@ COLUMNS = (
 )
 
 
+def record_columns(input_unit: str) -> tuple[str, ...]:
+    """``signals.csv``'s header for a rig whose input is in ``input_unit``: :data:`COLUMNS`
+    with the command and the written input named with their unit (one schema with the
+    simulation's ``input_command_<unit>`` / ``input_applied_<unit>``)."""
+    names = {"command": input_column("command", input_unit), "written": input_column("applied", input_unit)}
+    return tuple(names.get(c, c) for c in COLUMNS)
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
@@ -68,7 +80,12 @@ class RunRecorder:
     """Writes one rig run's directory (see the module docstring); a context manager."""
 
     def __init__(
-        self, directory: str | Path, start: dict[str, Any], *, flush_interval_s: float = 0.1
+        self,
+        directory: str | Path,
+        start: dict[str, Any],
+        *,
+        input_unit: str,
+        flush_interval_s: float = 0.1,
     ) -> None:
         self.directory = Path(directory)
         try:
@@ -85,7 +102,8 @@ class RunRecorder:
         self.flush_interval_s = float(flush_interval_s)
         self._write_json("config.json", {"kind": "rig-run", "started_unix_s": time.time(), **start})
         self._signals = (self.directory / "signals.csv").open("w", encoding="utf-8", newline="")
-        self._signals.write(",".join(COLUMNS) + "\n")
+        self.columns = record_columns(input_unit)
+        self._signals.write(",".join(self.columns) + "\n")
         self._signals.flush()
         self._events = (self.directory / "events.jsonl").open("a", encoding="utf-8")
         self._queue: queue.SimpleQueue[tuple[float, ...] | None] = queue.SimpleQueue()

@@ -360,6 +360,8 @@ class RigRunResult:
     out: Path | None
     stopped_by: str
     rows: list[tuple[float, ...]] = field(repr=False, default_factory=list)
+    #: The rig's input unit (names the record's input columns, :func:`record_columns`).
+    input_unit: str = "V"
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -376,9 +378,9 @@ class RigRunResult:
     def frame(self) -> Any:
         import pandas as pd
 
-        from hamlab.rig.recorder import COLUMNS
+        from hamlab.rig.recorder import record_columns
 
-        return pd.DataFrame(self.rows, columns=list(COLUMNS))
+        return pd.DataFrame(self.rows, columns=list(record_columns(self.input_unit)))
 
 
 class RigSession:
@@ -474,11 +476,15 @@ class RigSession:
                     "preset": rig.params.model_dump(),
                     "reference": reference.describe(),
                 },
+                input_unit=rig.input_unit,
             )
             if out is not None
             else None
         )
         self.out = None if out is None else Path(out)
+        #: The plant's true state, where the backend knows it (the simulated board's
+        #: ``truth.csv`` beside ``signals.csv``), else None.
+        self.truth_file = None if self.out is None else rig.record_truth(self.out)
 
     # -- trips ----------------------------------------------------------------------
     def trip(
@@ -585,6 +591,7 @@ class RigSession:
             self.controller.warm_up()
             self.estimator.warm_up()
             self.interlocks.warm_up()
+            self.checks.warm_up()  # the host checks' model may compile: before the watchdog starts
             self.reference.at(0.0)
             first = self.rig.read().values.copy()
             self.last_reading = first
@@ -721,10 +728,12 @@ class RigSession:
             )
             trip = dataclasses.replace(trip, detail=detail, command_after=self.rig.safe_command())
         timing = self._timing()
-        link = getattr(self.rig, "link_stats", None)  # a serial link's CRC errors, lost frames, ...
-        if link is not None:
-            with contextlib.suppress(Exception):
-                timing["link"] = dict(link)
+        for key, attr in (("link", "link_stats"), ("board", "board_stats")):
+            # a serial link's CRC errors and lost frames; the simulated board's catch-ups
+            stats = getattr(self.rig, attr, None)
+            if stats is not None:
+                with contextlib.suppress(Exception):
+                    timing[key] = dict(stats)
         if trip is not None and self._safe_wall_s == self._safe_wall_s and self.clock.t0 == self.clock.t0:
             # From the trip (its sample, or the moment another thread latched it) to the
             # write of the first safe command having returned.
@@ -742,7 +751,9 @@ class RigSession:
                 },
             )
         rows_logged = self.recorder.rows_logged if self.recorder is not None else len(self.rows)
-        return RigRunResult(metrics, timing, trip, rows_logged, self.out, stopped_by, self.rows.window())
+        return RigRunResult(
+            metrics, timing, trip, rows_logged, self.out, stopped_by, self.rows.window(), self.rig.input_unit
+        )
 
     def _timing(self) -> dict[str, Any]:
         late = np.asarray(self.clock.lateness_s) * 1e3

@@ -125,6 +125,7 @@ def batch_backstepping__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_s
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -132,7 +133,7 @@ def batch_backstepping__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_s
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_backstepping__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_backstepping__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -225,6 +226,7 @@ def batch_adaptive__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds,
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -232,7 +234,7 @@ def batch_adaptive__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds,
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_adaptive__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_adaptive__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -325,6 +327,7 @@ def batch_pid__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seed
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -332,7 +335,7 @@ def batch_pid__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seed
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_pid__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_pid__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -425,6 +428,7 @@ def batch_open_loop__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -432,7 +436,7 @@ def batch_open_loop__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_open_loop__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_open_loop__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -525,6 +529,7 @@ def batch_cascade__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, se
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -532,7 +537,7 @@ def batch_cascade__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, se
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_cascade__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_cascade__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -625,6 +630,7 @@ def batch_pid__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seeds,
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -632,7 +638,7 @@ def batch_pid__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seeds,
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_pid__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_pid__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -725,6 +731,7 @@ def batch_open_loop__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, 
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -732,7 +739,7 @@ def batch_open_loop__twin(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, 
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_open_loop__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_open_loop__twin(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -825,6 +832,7 @@ def batch_sliding_mode__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_s
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -832,7 +840,7 @@ def batch_sliding_mode__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_s
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_sliding_mode__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_sliding_mode__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -925,6 +933,7 @@ def batch_linear__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, s
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -932,7 +941,7 @@ def batch_linear__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, s
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_linear__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_linear__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -1025,6 +1034,7 @@ def batch_pipff__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, se
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -1032,7 +1042,7 @@ def batch_pipff__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, se
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_pipff__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_pipff__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -1125,6 +1135,7 @@ def batch_fuzzy_pid__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -1132,7 +1143,7 @@ def batch_fuzzy_pid__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_fuzzy_pid__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_fuzzy_pid__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist
@@ -1225,6 +1236,7 @@ def batch_neural__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, s
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -1232,7 +1244,7 @@ def batch_neural__thesis(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, s
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_neural__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_neural__thesis(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist

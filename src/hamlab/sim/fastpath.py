@@ -177,6 +177,7 @@ def batch_{tag}(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seeds, sq,
     trips = np.empty((n_var, N_ISTATE))
     no_out = np.empty((1, 0)).T  # F-ordered like the recorded runs' buffer: one compiled run_ serves both
     diag = np.zeros(0, dtype=np.int64)
+    record = n < 0  # False, as a run-time bool: a literal False would compile a second run_
     for b in prange(n_var):
         x = x0s[b].copy()
         cst = cst0.copy()
@@ -184,7 +185,7 @@ def batch_{tag}(plants, x0s, n, n_sub, ts, cp, cst0, ref, noise_stds, seeds, sq,
         ist = ist0.copy()
         st = stats0.copy()
         mon = mon0s[b].copy()
-        run_{tag}(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, False, no_out, st, mon, diag)
+        run_{tag}(x, n, n_sub, ts, plants[b], cp, cst, ref, noise_stds[b], seeds[b], sq, eq, est, lim, ist, i_start, record, no_out, st, mon, diag)
         stats[b, :] = st
         mons[b, :] = mon
         trips[b, :] = ist

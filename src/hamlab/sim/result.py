@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from hamlab.control.signals import input_column
 from hamlab.loop.interlocks import TripEvent
 from hamlab.sim.metrics import TrackingMetrics, tracking_metrics
 
@@ -90,8 +91,8 @@ class SimulationResult:
             "omega_rad_per_s": self.omega_rad_per_s,
             "theta_measured_rad": self.theta_measured_rad,
             "omega_measured_rad_per_s": self.omega_measured_rad_per_s,
-            f"input_command_{self.input_unit.lower()}": self.input_command,
-            f"input_applied_{self.input_unit.lower()}": self.input_applied,
+            input_column("command", self.input_unit): self.input_command,
+            input_column("applied", self.input_unit): self.input_applied,
             "stop_contact": self.stop_contact.astype(np.int8),
             **({"tripped": self.tripped.astype(np.int8)} if self.tripped is not None else {}),
             **self.extra,
@@ -111,9 +112,13 @@ class SimulationResult:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         header = "".join(f"# {k}: {v}\n" for k, v in self.info.items())
+        text = _csv_text(self.signals())
         with p.open("w", encoding="utf-8", newline="") as fh:
             fh.write(header)
-            self.to_pandas().to_csv(fh, index=False, float_format="%.10g")
+            if text is None:
+                self.to_pandas().to_csv(fh, index=False, float_format="%.10g")
+            else:
+                fh.write(text)
         return p
 
     def summary(self) -> dict[str, Any]:
@@ -134,3 +139,34 @@ class SimulationResult:
         from hamlab.sim.plotting import plot_result
 
         return plot_result(self, path=path, title=title)
+
+
+def _csv_text(signals: dict[str, npt.NDArray[Any]]) -> str | None:
+    """The CSV that ``pd.DataFrame(signals).to_csv(index=False, float_format="%.10g")``
+    writes, byte for byte, or None for a column type it does not handle.
+
+    pandas formats every float through a Python call per value (seconds for a minute's
+    run at 1 kHz); here each row is one ``%`` of a row format, several times faster.
+    Floats print as ``%.10g``, NaN as an empty field (pandas' ``na_rep``), integers as
+    ``%d`` and booleans as ``str`` does.
+    """
+    import csv
+    import io
+    import os
+
+    arrays = [np.asarray(v) for v in signals.values()]
+    if any(a.ndim != 1 or a.dtype.kind not in "fiub" for a in arrays) or len({a.size for a in arrays}) > 1:
+        return None
+    codes, lists = [], []
+    for a in arrays:
+        values = a.tolist()
+        if a.dtype.kind == "f" and np.isnan(a).any():  # a column with gaps: formatted cell by cell
+            codes.append("%s")
+            values = ["" if v != v else f"{v:.10g}" for v in values]
+        else:
+            codes.append("%.10g" if a.dtype.kind == "f" else "%s" if a.dtype.kind == "b" else "%d")
+        lists.append(values)
+    row_format = ",".join(codes) + os.linesep
+    head = io.StringIO()
+    csv.writer(head, lineterminator=os.linesep).writerow(signals.keys())
+    return head.getvalue() + "".join([row_format % row for row in zip(*lists, strict=True)])
