@@ -775,6 +775,7 @@ class ProcessSession:
                 elif kind == "done":
                     s = msg[1]
                     self._trip_final = s["trip"]
+                    self.error = ""  # a finished run (an exit seen meanwhile is its normal end)
                     self.result = RigRunResult(
                         s["metrics"], s["timing"], s["trip"], s["rows_logged"], s["out"],
                         s["stopped_by"], self.rows.window(), self.input_unit,
@@ -840,6 +841,8 @@ class ProcessSession:
             if rows != seen:
                 seen, seen_at = rows, now
             elif now - seen_at > period and _exiting(self._proc.pid):
+                if self._conn.poll(0):  # it spoke before it exited ("done"?): the reader decides
+                    continue
                 self._declare_gone()
                 return
 
