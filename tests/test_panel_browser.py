@@ -23,6 +23,7 @@ import pytest
 pytest.importorskip("bokeh")
 sync_api = pytest.importorskip("playwright.sync_api")
 
+from _panel_page import click, model, open_page, set_model  # noqa: E402
 from hamlab import load_preset  # noqa: E402
 from hamlab.panel.server import PanelServer  # noqa: E402
 from hamlab.panel.state import Panel  # noqa: E402
@@ -37,8 +38,6 @@ pytestmark = [
 RIG = load_preset("thesis")
 RATE_HZ = 100.0  # the browser shares the two cores with the loop
 CALM = RunnerSettings(watchdog_s=0.5, max_missed_in_window=100)
-#: The laptop screen the page is laid out for (issue 21).
-VIEWPORT = {"width": 1366, "height": 768}
 
 
 def _wait(cond: Any, timeout_s: float, what: str) -> None:
@@ -79,30 +78,8 @@ def server(tmp_path: Path) -> Iterator[PanelServer]:
         srv.panel.close()
 
 
-def _open(browser: Any, url: str) -> Any:
-    page = browser.new_context(viewport=VIEWPORT).new_page()
-    response = page.goto(url)
-    assert response is not None and response.status == 200
-    page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
-    page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('status') !== null", timeout=60_000)
-    return page
-
-
-def _model(page: Any, name: str, attr: str) -> Any:
-    return page.evaluate(f"() => Bokeh.documents[0].get_model_by_name('{name}').{attr}")
-
-
-def _set(page: Any, name: str, attr: str, value: Any) -> None:
-    page.evaluate(f"() => {{ Bokeh.documents[0].get_model_by_name('{name}').{attr} = {json.dumps(value)}; }}")
-
-
-def _click(page: Any, label: str) -> None:
-    # force: the plots redraw 25 times a second, which a loaded machine can make look "unstable"
-    page.get_by_role("button", name=label, exact=True).click(force=True, no_wait_after=True, timeout=20_000)
-
-
 def _points(page: Any) -> int:
-    return int(_model(page, "telemetry", "data.time_s.length"))
+    return int(model(page, "telemetry", "data.time_s.length"))
 
 
 def _state(page: Any) -> str:
@@ -111,13 +88,13 @@ def _state(page: Any) -> str:
 
 def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, browser: Any) -> None:
     panel = server.panel
-    page = _open(browser, server.url)
-    _click(page, "Take control")
+    page = open_page(browser, server.url)
+    click(page, "Take control")
     _wait(lambda: panel.owner is not None and panel.owner.startswith("page-"), 10, "control")
-    _set(page, "ref-kind", "value", "sine")
-    _set(page, "amplitude", "value", 10.0)
-    _set(page, "frequency", "value", 0.5)
-    _click(page, "Start")
+    set_model(page, "ref-kind", "value", "sine")
+    set_model(page, "amplitude", "value", 10.0)
+    set_model(page, "frequency", "value", 0.5)
+    click(page, "Start")
     _wait(lambda: _state(page) == "running", 30, "the page to show the run")
     # the plotted data advance
     _wait(lambda: _points(page) > 20, 30, "plotted points")
@@ -125,8 +102,8 @@ def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, brow
     _wait(lambda: _points(page) > first + 20, 30, "the plot to advance")
     assert panel.reference_spec["kind"] == "sine" and panel.reference_spec["frequency_hz"] == 0.5
     # a gain, changed on the page, takes effect (and is logged)
-    _set(page, "gain-gain", "value", 12.5)
-    _click(page, "Apply gains")
+    set_model(page, "gain-gain", "value", 12.5)
+    click(page, "Apply gains")
     _wait(lambda: panel.controller.settings.gain == 12.5, 10, "the new gain")
     run_dir = panel.run_dir
     assert run_dir is not None
@@ -134,7 +111,7 @@ def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, brow
     # page shows it, and the command is at the safe value within one period of the trip.
     # The two waits are apart: in one clean CI run the page showed a latched trip only
     # after more than 10 s (chromium on a loaded 2-core machine; cause not located).
-    _click(page, "E-STOP")
+    click(page, "E-STOP")
     _wait(lambda: panel.session is not None and panel.session.tripped, 10, "the loop to trip")
     _wait(lambda: _state(page) == "tripped", 30, "the page to show the trip")
     _wait(lambda: (run_dir / "stop.json").is_file(), 20, "the run to end")
@@ -151,24 +128,24 @@ def test_run_gain_estop_and_the_run_list_from_the_page(server: PanelServer, brow
     # a reloaded page lists the run
     page.reload()
     page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
-    _wait(lambda: run_dir.name in (_model(page, "runs", "data.name") or []), 20, "the run in the list")
+    _wait(lambda: run_dir.name in (model(page, "runs", "data.name") or []), 20, "the run in the list")
 
 
 def test_a_second_browser_cannot_control_while_the_first_does(server: PanelServer, browser: Any) -> None:
-    first = _open(browser, server.url)
-    _click(first, "Take control")
+    first = open_page(browser, server.url)
+    click(first, "Take control")
     _wait(lambda: server.panel.owner is not None, 10, "the first to take control")
-    second = _open(browser, server.url)
-    _wait(lambda: "read-only" in _model(second, "status", "text"), 20, "the second page to be read-only")
-    assert _model(second, "start", "disabled") is True
-    assert _model(second, "take-control", "disabled") is True
-    assert _model(second, "estop", "disabled") is False  # anyone may make the rig safe
+    second = open_page(browser, server.url)
+    _wait(lambda: "read-only" in model(second, "status", "text"), 20, "the second page to be read-only")
+    assert model(second, "start", "disabled") is True
+    assert model(second, "take-control", "disabled") is True
+    assert model(second, "estop", "disabled") is False  # anyone may make the rig safe
     assert server.panel.owner is not None and server.panel.owner.startswith("page-")
     owner = server.panel.owner
     # the first releases: the second may take control
-    _click(first, "Release control")
-    _wait(lambda: _model(second, "start", "disabled") is False, 20, "the second page to be enabled")
-    _click(second, "Take control")
+    click(first, "Release control")
+    _wait(lambda: model(second, "start", "disabled") is False, 20, "the second page to be enabled")
+    click(second, "Take control")
     _wait(lambda: server.panel.owner not in (None, owner), 10, "the second to take control")
 
 
@@ -203,8 +180,8 @@ def test_beyond_localhost_the_token_guards_page_api_and_sockets(tmp_path: Path, 
         # that only a page load (which needs the token) hands out (400)
         assert _status_of(base + "/ws", upgrade) in (400, 401, 403)
         # with it: the page loads, and its own calls (cookie) work
-        page = _open(browser, srv.url)
-        _click(page, "Take control")
+        page = open_page(browser, srv.url)
+        click(page, "Take control")
         _wait(lambda: srv.panel.owner is not None, 10, "control with the token")
         assert _status_of(base + "/api/state", {"X-Hamlab-Token": "s3cret-token"}) == 200
     finally:
@@ -214,10 +191,10 @@ def test_beyond_localhost_the_token_guards_page_api_and_sockets(tmp_path: Path, 
 
 def test_a_closed_tab_that_controls_stops_the_run_safely(server: PanelServer, browser: Any) -> None:
     panel = server.panel
-    page = _open(browser, server.url)
-    _click(page, "Take control")
+    page = open_page(browser, server.url)
+    click(page, "Take control")
     _wait(lambda: panel.owner is not None, 10, "control")
-    _click(page, "Start")
+    click(page, "Start")
     _wait(lambda: panel.running and panel.timing()["samples"] > 50, 30, "the run")
     run_dir = panel.run_dir
     assert run_dir is not None

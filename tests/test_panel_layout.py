@@ -22,13 +22,13 @@ from typing import Any
 
 import pytest
 
+from _panel_page import VIEWPORT, click, model, open_page, set_model
 from hamlab import load_preset
 from hamlab.control.registry import make_controller
 from hamlab.panel.page import live_gain_fields, pressure_bars, run_time, status_html
 
 RIG = load_preset("thesis")
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-VIEWPORT = {"width": 1366, "height": 768}
 RATE_HZ = 100.0  # the browser shares the two cores with the loop
 WATCHDOG_S = 2.0
 
@@ -97,7 +97,7 @@ def _wait(cond: Any, timeout_s: float, what: str, context: Any = None) -> None:
 
 def _context(page: Any, panel: Any) -> str:
     """What the panel and the page say, for a failed wait."""
-    message = _model(page, "message", "text")
+    message = model(page, "message", "text")
     return f"panel {panel.state}, error {panel.error!r}, trip {panel.last_trip()}; page says {message!r}"
 
 
@@ -141,28 +141,6 @@ def twin(tmp_path: Path) -> Iterator[Any]:
         srv.panel.close()
 
 
-def _open(browser: Any, url: str) -> Any:
-    page = browser.new_context(viewport=VIEWPORT).new_page()
-    response = page.goto(url)
-    assert response is not None and response.status == 200
-    page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
-    page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('status') !== null", timeout=60_000)
-    return page
-
-
-def _model(page: Any, name: str, attr: str) -> Any:
-    return page.evaluate(f"() => Bokeh.documents[0].get_model_by_name('{name}').{attr}")
-
-
-def _set(page: Any, name: str, attr: str, value: Any) -> None:
-    page.evaluate(f"() => {{ Bokeh.documents[0].get_model_by_name('{name}').{attr} = {json.dumps(value)}; }}")
-
-
-def _click(page: Any, label: str) -> None:
-    # force: the plots redraw 25 times a second, which a loaded machine can make look "unstable"
-    page.get_by_role("button", name=label, exact=True).click(force=True, no_wait_after=True, timeout=20_000)
-
-
 def _state(page: Any) -> str:
     return str(page.locator("[data-state]").first.get_attribute("data-state"))
 
@@ -188,7 +166,7 @@ def _inside(page: Any, selector: str) -> dict[str, float]:
 @no_chromium
 def test_one_screen_traces_kept_after_an_estop_and_reset_clears_the_latch(twin: Any, browser: Any) -> None:
     panel = twin.panel
-    page = _open(browser, twin.url)
+    page = open_page(browser, twin.url)
     # on one 1366 x 768 screen, without scrolling: the state, the e-stop, the angle plot
     # (and the other plots, the pressure bars and the gains beside them)
     _wait(lambda: page.locator(".hamlab-angle-plot canvas").count() > 0, 30, "the plots to render")
@@ -210,13 +188,13 @@ def test_one_screen_traces_kept_after_an_estop_and_reset_clears_the_latch(twin: 
     )
     assert sorted(g[0] for g in gains) == ["gain-gain", "gain-position_gain_v_per_m"]
     assert ["gain-gain", 1.0, 200.0] in gains
-    assert _model(page, "reset", "disabled") is True  # nothing latched
+    assert model(page, "reset", "disabled") is True  # nothing latched
 
-    _click(page, "Take control")
+    click(page, "Take control")
     _wait(lambda: panel.owner is not None and panel.owner.startswith("page-"), 10, "control")
-    _set(page, "ref-kind", "value", "sine")
-    _set(page, "frequency", "value", 0.5)
-    _click(page, "Start")
+    set_model(page, "ref-kind", "value", "sine")
+    set_model(page, "frequency", "value", 0.5)
+    click(page, "Start")
     _wait(lambda: _state(page) == "running", 60, "the page to show the run", lambda: _context(page, panel))
     _wait(lambda: len(_times(page)) > 100, 30, "a second of plotted points")
     run = panel.run_dir
@@ -226,16 +204,16 @@ def test_one_screen_traces_kept_after_an_estop_and_reset_clears_the_latch(twin: 
     # chromium's main thread time for it; the page before this layout, streaming four
     # plots 25 times a second, took 20 s here on a loaded two-core machine)
     t_click = time.monotonic()
-    _click(page, "E-STOP")
+    click(page, "E-STOP")
     _wait(lambda: panel.estop_latched, 30, "the e-stop to reach the panel")
     took = time.monotonic() - t_click
     assert took < 5.0, f"the page's E-STOP took {took:.1f} s to reach the panel"
     # the page shows the trip, latched, with the reason beside the Reset
     _wait(lambda: panel.estop_latched and _state(page) == "tripped", 30, "the page to show the trip")
-    _wait(lambda: _model(page, "reset", "disabled") is False, 10, "the Reset to be offered")
-    _wait(lambda: "LATCHED" in _model(page, "status", "text"), 10, "the latch shown")
-    assert "e-stop" in _model(page, "reset-note", "text")
-    assert _model(page, "start", "disabled") is True
+    _wait(lambda: model(page, "reset", "disabled") is False, 10, "the Reset to be offered")
+    _wait(lambda: "LATCHED" in model(page, "status", "text"), 10, "the latch shown")
+    assert "e-stop" in model(page, "reset-note", "text")
+    assert model(page, "start", "disabled") is True
     _wait(lambda: (run / "stop.json").is_file() and not panel.running, 30, "the run to end")
     # the traces stay: a second of telemetry ticks after the run's end, they are all there
     at_end = len(_times(page))
@@ -244,24 +222,24 @@ def test_one_screen_traces_kept_after_an_estop_and_reset_clears_the_latch(twin: 
     kept = _times(page)
     assert len(kept) >= at_end > 100, "the traces emptied after the e-stop"
     # a page opened now shows them too (the session's last window)
-    late = _open(browser, twin.url)
+    late = open_page(browser, twin.url)
     _wait(lambda: len(_times(late)) > 100, 20, "the ended run's traces on a new page")
     assert _times(late)[-1] == pytest.approx(kept[-1], abs=0.05)
     late.context.close()
 
     # Reset: the latch clears (recorded), the traces stay until the next start
-    _click(page, "Reset e-stop")
+    click(page, "Reset e-stop")
     _wait(lambda: not panel.estop_latched, 10, "the reset")
     _wait(lambda: _state(page) == "idle", 20, "the page to show the reset")
-    _wait(lambda: _model(page, "reset", "disabled") is True, 10, "the Reset to be withdrawn")
-    _wait(lambda: _model(page, "start", "disabled") is False, 10, "Start to be offered again")
+    _wait(lambda: model(page, "reset", "disabled") is True, 10, "the Reset to be withdrawn")
+    _wait(lambda: model(page, "start", "disabled") is False, 10, "Start to be offered again")
     events = [json.loads(x) for x in (panel.out / "panel-events.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events][-2:] == ["estop", "reset"]
     assert events[-1]["client"] == panel.owner
     assert len(_times(page)) >= len(kept)
 
     # the next start clears them: only the new run's samples, in time order
-    _click(page, "Start")
+    click(page, "Start")
     _wait(
         lambda: panel.run_dir not in (None, run) and _state(page) == "running",
         60,
@@ -277,7 +255,7 @@ def test_one_screen_traces_kept_after_an_estop_and_reset_clears_the_latch(twin: 
     _wait(lambda: _shown()[0] == new_run and _shown()[1] > 20, 30, "the next run's points")
     times = _times(page)
     assert times == sorted(times) and times[0] < 2.0, "the last run's traces were kept past the next start"
-    _click(page, "Stop")
+    click(page, "Stop")
     _wait(lambda: not panel.running, 30, "the run to stop")
 
 
@@ -287,15 +265,15 @@ def test_a_plant_without_pressure_signals_shows_empty_bars(tmp_path: Path, brows
     srv = _serve(tmp_path, "thesis")
     try:
         panel = srv.panel
-        page = _open(browser, srv.url)
-        _click(page, "Take control")
+        page = open_page(browser, srv.url)
+        click(page, "Take control")
         _wait(lambda: panel.owner is not None, 10, "control")
-        _click(page, "Start")  # the manual reference
+        click(page, "Start")  # the manual reference
         _wait(lambda: len(_times(page)) > 20, 90, "plotted points", lambda: _context(page, panel))
-        _wait(lambda: "no line pressure" in _model(page, "rod", "text"), 10, "the bars to say why empty")
-        assert _model(page, "pressure-bars", "data.label") == ["—", "—"]
+        _wait(lambda: "no line pressure" in model(page, "rod", "text"), 10, "the bars to say why empty")
+        assert model(page, "pressure-bars", "data.label") == ["—", "—"]
         assert _state(page) == "running"  # (NaN pressures broke nothing)
-        _click(page, "Stop")
+        click(page, "Stop")
         _wait(lambda: not panel.running, 30, "the run to stop")
     finally:
         srv.stop()
